@@ -85,7 +85,7 @@ def as_depth(depth: Any, camera: Camera, depth_scale: float | None) -> np.ndarra
         raise InputError(f"depth must be float (metres) or uint16, got {d.dtype}")
     if not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
         raise InputError(f"depth_scale must be a positive number, got {depth_scale!r}")
-    if d.dtype == np.float32 and scale == 1.0 and np.isfinite(d).all() and (d >= 0).all():
+    if d.dtype == np.float32 and scale == 1.0 and d.size and d.min() >= 0 and np.isfinite(d.max()):
         return d
     out = d.astype(np.float32, copy=True)
     if scale != 1.0:

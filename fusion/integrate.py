@@ -12,9 +12,7 @@ that is independent from pixel to pixel, ``pixel_stride=1`` is more robust (and 
 """
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -125,125 +123,99 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
     if sem.labels is not None:
         lab = sem.labels[ov::stride, ou::stride]
         valid &= lab != UNKNOWN_LABEL
-        values = lab[valid]
     else:
         probs = np.ascontiguousarray(sem.probs[ov::stride, ou::stride]).reshape(-1, smap.k)
         total = probs.sum(axis=1)
         valid &= (total > 0).reshape(valid.shape)
-        pixels = np.flatnonzero(valid)
-    n = int(np.count_nonzero(valid))
+    pixels = np.flatnonzero(valid)
+    n = len(pixels)
     if n == 0:
         return 0, 0
-    dirs = _ray_directions(cam, T_wc, s, valid, stride, ou, ov)
     m = s.band_steps
-    keys, box = _band_keys(dirs, d[valid], T_wc[:3, 3] / s.voxel_size, m, s.block_resolution)
+    voxels = _band_voxels(cam, T_wc, s, pixels, d[valid], valid.shape[1], stride, ou, ov)
+    flat = _voxel_rows(smap, voxels)
     if sem.labels is not None:
-        evidence, voxel_keys = _mean_labels(keys, np.concatenate([values] * (2 * m + 1)) if m else values, smap.k)
+        evidence, rows = _mean_labels(flat, np.tile(lab[valid], 2 * m + 1), smap.k)
     else:
         def probs_of(sample: np.ndarray) -> np.ndarray:
             """Normalised class probabilities of samples (sample j is pixel j mod n of the band)."""
             px = pixels[sample % n if m else sample]
             return np.take(probs, px, axis=0) / total[px][:, None]
 
-        evidence, voxel_keys = _mean_probs(keys, probs_of)
-    flat, inside = _flat_indices(smap, voxel_keys, box)
-    if not inside.all():
-        flat, evidence = flat[inside], evidence[inside]
-    _add_evidence(smap, flat, evidence)
-    return n, len(flat)
+        evidence, rows = _mean_probs(flat, probs_of)
+    beta, _ = smap.read_beta(rows)
+    smap.write_beta(rows, add_vision_evidence(beta, evidence, weight=smap.preset.frame_weight,
+                                              cap=smap.preset.concentration_cap, out=beta))
+    return n, len(rows)
 
 
-_WORKERS = min(os.cpu_count() or 1, 4)
-_MIN_CHUNK = 8192
-_pool: ThreadPoolExecutor | None = None
+def _band_voxels(cam: Camera, T_wc: np.ndarray, s: "MapSettings", pixels: np.ndarray, z: np.ndarray, width: int,
+                 stride: int, ou: int, ov: int) -> np.ndarray:
+    """(3, n (2m + 1)) int32 coordinates of the voxel nearest each point at depth z + j voxels along the
+    ray of each sampled pixel (flat indices ``pixels`` into the strided image of ``width`` columns), for
+    j = -m..m of the semantic band, j-major.
 
-
-def _add_evidence(smap: "SemanticMap", flat: np.ndarray, evidence: np.ndarray) -> None:
-    """Eq. (4) for voxels ``flat`` (distinct): read beta, ``add_vision_evidence``, write back. On the CPU the
-    voxels are split over a few threads (numpy releases the GIL in these large array operations; the rows
-    are disjoint)."""
-    def update(part: slice) -> None:
-        beta, _ = smap.read_beta(flat[part])
-        smap.write_beta(flat[part], add_vision_evidence(beta, evidence[part], weight=smap.preset.frame_weight,
-                                                        cap=smap.preset.concentration_cap))
-
-    parts = min(_WORKERS, len(flat) // _MIN_CHUNK) if smap.on_cpu else 1
-    if parts <= 1:
-        update(slice(None))
-        return
-    global _pool
-    if _pool is None:
-        _pool = ThreadPoolExecutor(_WORKERS, thread_name_prefix="fusion")
-    bounds = np.linspace(0, len(flat), parts + 1).astype(int)
-    list(_pool.map(update, [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
-
-
-def _ray_directions(cam: Camera, T_wc: np.ndarray, s: "MapSettings", valid: np.ndarray, stride: int, ou: int,
-                    ov: int) -> list[np.ndarray]:
-    """World direction (x, y, z components, float32) of each valid sampled pixel's ray, in voxel units per
-    metre of depth (the camera ray scaled to z = 1, rotated)."""
+    Coordinates are float32 until they are integers (exact below 2^22 voxels, which ``_check_reach``
+    ensures) and laid out one row per axis, so every step is a contiguous pass."""
     K = cam.K
-    h, w = valid.shape
-    rx = np.broadcast_to(((np.arange(w) * stride + ou - K[0, 2]) / K[0, 0]).astype(np.float32), (h, w))[valid]
-    ry = np.broadcast_to(((np.arange(h) * stride + ov - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None],
-                         (h, w))[valid]
+    height = int(pixels[-1]) // width + 1
+    rx = ((np.arange(width) * stride + ou - K[0, 2]) / K[0, 0]).astype(np.float32)
+    ry = ((np.arange(height) * stride + ov - K[1, 2]) / K[1, 1]).astype(np.float32)
+    rays = np.empty((3, len(pixels)), dtype=np.float32)
+    np.take(np.tile(rx, height), pixels, out=rays[0])
+    np.take(np.repeat(ry, width), pixels, out=rays[1])
+    rays[2] = 1.0
     R = (T_wc[:3, :3] / s.voxel_size).astype(np.float32)
-    return [R[i, 0] * rx + R[i, 1] * ry + R[i, 2] for i in range(3)]
+    origin = (T_wc[:3, 3] / s.voxel_size + 0.5).astype(np.float32)[:, None]
+    points = np.matmul(R, rays * z)
+    points += origin
+    m = s.band_steps
+    if m:
+        step = np.matmul(R * np.float32(s.voxel_size), rays / np.sqrt((rays ** 2).sum(axis=0)))
+        points = np.concatenate([points + np.float32(j) * step for j in range(-m, m + 1)], axis=1)
+    return np.floor(points, out=points).astype(np.int32)
 
 
-class _Box(NamedTuple):
-    """The frame's bounding box in blocks: lowest block coordinates and size, for block-major keys."""
-
-    low: np.ndarray
-    dims: np.ndarray
-    res: int
+LUT_CELLS_PER_SAMPLE = 8
+"""``_voxel_rows`` finds blocks through a table over the frame's block box while the box has at most this
+many blocks per sample (a frame's box is usually far smaller), else through ``np.unique``."""
 
 
-def _band_keys(dirs: list[np.ndarray], z: np.ndarray, origin: np.ndarray, m: int,
-               res: int) -> tuple[np.ndarray, _Box]:
-    """One int64 key per sample for the voxel nearest each point at depth z + j voxels along its ray,
-    j = -m..m (j-major order): (block index in the frame's block box) * res^3 + Open3D's local index
-    x + res y + res^2 z. ``dirs`` are world ray directions in voxel units per metre of depth.
-
-    Coordinates stay float32 until they are small non-negative integers (exact: voxel coordinates below
-    2^24), which keeps the per-sample work to a few passes."""
-    step = np.float32(1.0) / np.sqrt(dirs[0] ** 2 + dirs[1] ** 2 + dirs[2] ** 2) if m else None
-    zs = np.concatenate([z + np.float32(j) * step if j else z for j in range(-m, m + 1)]) if m else z
-    blocks, local = [], np.zeros(len(zs), dtype=np.float32)
-    for i in range(3):
-        d = np.tile(dirs[i], 2 * m + 1) if m else dirs[i]
-        v = np.floor(d * zs + np.float32(origin[i] + 0.5))
-        b = np.floor(v / np.float32(res))
-        local += (v - b * np.float32(res)) * np.float32(res ** i)
-        blocks.append(b)
-    low = np.array([b.min() for b in blocks])
-    dims = np.array([b.max() for b in blocks]) - low + 1
-    if float(np.prod(dims)) * res ** 3 * 512 >= 2.0 ** 62:  # room for an 8-bit label beside the key
-        raise InputError("frame spans too many blocks to index (depth_max / voxel_size is too large)")
-    key = (blocks[0] - np.float32(low[0])).astype(np.int64)
-    for i in (1, 2):
-        key *= int(dims[i])
-        key += (blocks[i] - np.float32(low[i])).astype(np.int64)
-    key *= res ** 3
-    key += local.astype(np.int64)
-    return key, _Box(low.astype(np.int64), dims.astype(np.int64), res)
-
-
-def _flat_indices(smap: "SemanticMap", voxel_keys: np.ndarray, box: _Box) -> tuple[np.ndarray, np.ndarray]:
-    """Grid rows of sorted block-major voxel keys and whether their block is allocated (rows of the others
-    are meaningless), with one hash lookup per block rather than per voxel."""
-    r3 = box.res ** 3
-    shift = r3.bit_length() - 1
-    block = voxel_keys >> shift if r3 == 1 << shift else voxel_keys // r3
-    first = _starts(block)
-    ub = block[first]
-    coords = np.stack([ub // (box.dims[1] * box.dims[2]), (ub // box.dims[2]) % box.dims[1], ub % box.dims[2]],
-                      axis=1) + box.low
-    keys = o3c.Tensor.from_numpy(np.ascontiguousarray(coords, dtype=np.int32)).to(smap.device)
-    buf, mask = smap.grid.hashmap().find(keys)
-    run = np.cumsum(first) - 1
-    flat = buf.cpu().numpy().astype(np.int64)[run] * r3 + (voxel_keys - block * r3)
-    return flat, mask.cpu().numpy()[run]
+def _voxel_rows(smap: "SemanticMap", voxels: np.ndarray) -> np.ndarray:
+    """(n,) int64 grid row of each voxel (3, n), negative where its block is not allocated; one hash lookup
+    per distinct block, found through a table over the blocks' bounding box."""
+    res = smap.settings.block_resolution
+    block = voxels // res
+    local = voxels - block * res
+    low = block.min(axis=1).astype(np.int64)
+    dims = block.max(axis=1) - low + 1
+    cells = int(np.prod(dims))
+    index = np.int64 if cells >= 2 ** 31 else np.int32
+    cell = (block[0] - low[0]).astype(index)
+    cell *= index(dims[1])
+    cell += block[1] - low[1]
+    cell *= index(dims[2])
+    cell += block[2] - low[2]
+    if cells <= LUT_CELLS_PER_SAMPLE * len(cell):
+        seen = np.zeros(cells, dtype=bool)
+        seen[cell] = True
+        distinct = np.flatnonzero(seen)
+        inverse = None
+    else:
+        distinct, inverse = np.unique(cell, return_inverse=True)
+    coords = np.stack([distinct // (dims[1] * dims[2]), distinct // dims[2] % dims[1], distinct % dims[2]],
+                      axis=1) + low
+    found = smap.grid.hashmap().find(o3c.Tensor.from_numpy(coords.astype(np.int32)).to(smap.device))
+    r3 = res ** 3
+    base = np.where(found[1].cpu().numpy(), found[0].cpu().numpy().astype(np.int64) * r3, -r3)
+    if inverse is None:
+        table = np.empty(cells, dtype=np.int64)
+        table[distinct] = base
+        rows = table[cell]
+    else:
+        rows = base[inverse]
+    rows += local[0] + res * local[1] + res * res * local[2]
+    return rows
 
 
 def _starts(sorted_keys: np.ndarray) -> np.ndarray:
@@ -254,41 +226,46 @@ def _starts(sorted_keys: np.ndarray) -> np.ndarray:
     return first
 
 
-def _mean_labels(keys: np.ndarray, labels: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per voxel, the share of its samples with each label: ((u, k) float32, (u,) sorted voxel keys).
+def _mean_labels(rows: np.ndarray, labels: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per voxel, the share of its samples with each label: ((u, k) float32, (u,) sorted grid rows), from
+    the samples' grid rows (negative: none, left out) and labels.
 
-    One sort of (voxel key, label) pairs packed into an int64 gives the count of every label of every
-    voxel as run lengths."""
+    One sort of (row, label) pairs packed into an int64 gives the count of every label of every voxel as
+    run lengths, in memory order of the grid."""
     shift = max(1, (k - 1).bit_length())
-    key = (keys << shift) | labels
+    key = (rows << shift) | labels
     key.sort()
+    key = key[np.searchsorted(key, 0):]
     start = np.flatnonzero(_starts(key))
     count = np.diff(start, append=len(key))
     run = key[start]
     vox = run >> shift
     first = _starts(vox)
     row = np.cumsum(first) - 1
-    total = np.add.reduceat(count, np.flatnonzero(first))
-    evidence = np.zeros((int(row[-1]) + 1, k), dtype=np.float32)
-    evidence[row, run & ((1 << shift) - 1)] = count / total[row]
+    total = np.diff(start[first], append=len(key))
+    evidence = np.zeros((len(total), k), dtype=np.float32)
+    evidence.reshape(-1)[row * k + (run & ((1 << shift) - 1))] = np.divide(count, total[row], dtype=np.float32)
     return evidence, vox[first]
 
 
-def _mean_probs(keys: np.ndarray, probs_of: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Per voxel, the mean probability vector of its samples: ((u, k) float32, (u,) sorted voxel keys).
-    ``probs_of(indices)`` gives the samples' probability rows, read once, in key order.
+def _mean_probs(rows: np.ndarray, probs_of: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per voxel, the mean probability vector of its samples: ((u, k) float32, (u,) sorted grid rows), from
+    the samples' grid rows (negative: none, left out). ``probs_of(indices)`` gives the samples'
+    probability rows, read once, in row order.
 
     The sample index rides in the low bits of the key, so one value sort (faster than an argsort) orders
     both."""
-    bits = max(1, (len(keys) - 1).bit_length())
-    if int(keys.max()) < 1 << (62 - bits):
-        packed = (keys << bits) | np.arange(len(keys), dtype=np.int64)
+    bits = max(1, (len(rows) - 1).bit_length())
+    if int(rows.max()) < 1 << (62 - bits):
+        packed = (rows << bits) | np.arange(len(rows), dtype=np.int64)
         packed.sort()
+        packed = packed[np.searchsorted(packed, 0):]
         order = packed & ((1 << bits) - 1)
         key = packed >> bits
     else:
-        order = np.argsort(keys)
-        key = keys[order]
+        order = np.argsort(rows)
+        order = order[np.searchsorted(rows[order], 0):]
+        key = rows[order]
     first = _starts(key)
     sums = _run_sums(lambda i: probs_of(order[i]), first)
     count = np.diff(np.flatnonzero(first), append=len(key))

@@ -20,7 +20,7 @@ def one_hot(labels: np.ndarray, k: int, dtype: type = np.float32) -> np.ndarray:
 
 
 def add_vision_evidence(beta: np.ndarray, evidence: np.ndarray, weight: float | np.ndarray = 1.0,
-                        cap: float | None = None) -> np.ndarray:
+                        cap: float | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """Eq. (4): beta + weight * evidence, with an optional cap on the concentration sum(beta).
 
     ``evidence`` is soft class probabilities or one-hot hard labels, (..., k). ``weight`` is the evidence
@@ -28,16 +28,23 @@ def add_vision_evidence(beta: np.ndarray, evidence: np.ndarray, weight: float | 
     correlated, so counting each as independent makes vision arbitrarily certain; with ``cap``, elements
     whose concentration would exceed it are rescaled to sum to ``cap`` (older evidence fades in proportion),
     which keeps the class probabilities of eq. (5) and bounds how firmly vision alone can hold a label.
+    The result goes to ``out`` if given (``beta`` itself for an update in place), else to a new array.
     """
     w = np.asarray(weight, dtype=beta.dtype)
     if w.ndim:
         w = w[..., None]
-    out = beta + w * evidence
+    out = np.add(beta, evidence if w.ndim == 0 and w == 1 else evidence * w, out=out, dtype=beta.dtype)
     if cap is not None:
-        total = out.sum(axis=-1, keepdims=True)
-        scale = np.minimum(1.0, cap / np.maximum(total, np.finfo(beta.dtype).tiny))
-        out *= scale.astype(beta.dtype)
+        total = row_sums(out)
+        scale = np.minimum(np.asarray(1.0, beta.dtype), cap / np.maximum(total, np.finfo(beta.dtype).tiny))
+        out *= scale.astype(beta.dtype)[..., None]
     return out
+
+
+def row_sums(x: np.ndarray) -> np.ndarray:
+    """Sum over the last axis as a matrix-vector product: (..., k) -> (...). For the short class axis this
+    is several times faster than ``x.sum(axis=-1)``, which loops over k per row."""
+    return np.matmul(x, np.ones(x.shape[-1], dtype=x.dtype))
 
 
 def class_probabilities(beta: np.ndarray) -> np.ndarray:
