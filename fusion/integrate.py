@@ -4,7 +4,8 @@ The semantic update projects pixels into the grid instead of projecting every vo
 sampled valid pixel's ray is followed to its measured depth, the points within +-``semantic_band`` of it
 (one voxel apart) are rounded to their nearest voxel, and the evidence of all pixels reaching a voxel is
 averaged, so each voxel gets one observation per frame: eq. (4), beta += frame_weight * mean evidence,
-through ``inference.dirichlet.add_vision_evidence`` with the preset's concentration cap. Work is
+through ``inference.dirichlet`` with the preset's concentration cap (``add_class_shares`` for label images,
+whose evidence is a few classes per voxel, ``add_vision_evidence`` for probability maps). Work is
 proportional to the sampled pixels and the voxels they reach, not to the frustum's voxels. The default pixel
 stride keeps the samples at most half a voxel apart on the nearest surfaces, so every voxel the surface
 crosses still gets evidence; fewer pixels per voxel average less within a frame, so against label noise
@@ -12,6 +13,7 @@ that is independent from pixel to pixel, ``pixel_stride=1`` is more robust (and 
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -19,7 +21,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from inference.dirichlet import add_vision_evidence
+from inference.dirichlet import add_class_shares, add_vision_evidence
 from inference.errors import InputError
 from fusion.inputs import UNKNOWN_LABEL, Camera, Semantics, as_camera, as_color, as_depth, as_pose, as_semantics
 
@@ -132,10 +134,13 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
     if n == 0:
         return 0, 0
     m = s.band_steps
-    voxels = _band_voxels(cam, T_wc, s, pixels, d[valid], valid.shape[1], stride, ou, ov)
+    voxels = _band_voxels(cam, T_wc, s, pixels, d[valid], valid.shape, stride, ou, ov)
     flat = _voxel_rows(smap, voxels)
+    w, cap = smap.preset.frame_weight, smap.preset.concentration_cap
     if sem.labels is not None:
-        evidence, rows = _mean_labels(flat, np.tile(lab[valid], 2 * m + 1), smap.k)
+        rows, (index, classes, shares) = _label_shares(flat, np.tile(lab[valid], 2 * m + 1), smap.k)
+        beta, _ = smap.read_beta(rows)
+        beta = add_class_shares(beta, index, classes, shares, weight=w, cap=cap)
     else:
         def probs_of(sample: np.ndarray) -> np.ndarray:
             """Normalised class probabilities of samples (sample j is pixel j mod n of the band)."""
@@ -143,37 +148,48 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
             return np.take(probs, px, axis=0) / total[px][:, None]
 
         evidence, rows = _mean_probs(flat, probs_of)
-    beta, _ = smap.read_beta(rows)
-    smap.write_beta(rows, add_vision_evidence(beta, evidence, weight=smap.preset.frame_weight,
-                                              cap=smap.preset.concentration_cap, out=beta))
+        beta, _ = smap.read_beta(rows)
+        beta = add_vision_evidence(beta, evidence, weight=w, cap=cap, out=beta)
+    smap.write_beta(rows, beta)
     return n, len(rows)
 
 
-def _band_voxels(cam: Camera, T_wc: np.ndarray, s: "MapSettings", pixels: np.ndarray, z: np.ndarray, width: int,
-                 stride: int, ou: int, ov: int) -> np.ndarray:
+def _band_voxels(cam: Camera, T_wc: np.ndarray, s: "MapSettings", pixels: np.ndarray, z: np.ndarray,
+                 lattice: tuple[int, int], stride: int, ou: int, ov: int) -> np.ndarray:
     """(3, n (2m + 1)) int32 coordinates of the voxel nearest each point at depth z + j voxels along the
-    ray of each sampled pixel (flat indices ``pixels`` into the strided image of ``width`` columns), for
+    ray of each sampled pixel (flat indices ``pixels`` into the strided image, ``lattice`` (rows, columns)), for
     j = -m..m of the semantic band, j-major.
 
     Coordinates are float32 until they are integers (exact below 2^22 voxels, which ``_check_reach``
     ensures) and laid out one row per axis, so every step is a contiguous pass."""
-    K = cam.K
-    height = int(pixels[-1]) // width + 1
-    rx = ((np.arange(width) * stride + ou - K[0, 2]) / K[0, 0]).astype(np.float32)
-    ry = ((np.arange(height) * stride + ov - K[1, 2]) / K[1, 1]).astype(np.float32)
-    rays = np.empty((3, len(pixels)), dtype=np.float32)
-    np.take(np.tile(rx, height), pixels, out=rays[0])
-    np.take(np.repeat(ry, width), pixels, out=rays[1])
-    rays[2] = 1.0
+    rx, ry = _lattice_rays(tuple(cam.K[[0, 1, 0, 1], [0, 1, 2, 2]]), *lattice, stride, ou, ov)
+    local = np.empty((3, len(pixels)), dtype=np.float32)
+    np.multiply(np.take(rx, pixels), z, out=local[0])
+    np.multiply(np.take(ry, pixels), z, out=local[1])
+    local[2] = z
     R = (T_wc[:3, :3] / s.voxel_size).astype(np.float32)
-    origin = (T_wc[:3, 3] / s.voxel_size + 0.5).astype(np.float32)[:, None]
-    points = np.matmul(R, rays * z)
-    points += origin
+    points = np.matmul(R, local)
+    points += (T_wc[:3, 3] / s.voxel_size + 0.5).astype(np.float32)[:, None]
     m = s.band_steps
     if m:
-        step = np.matmul(R * np.float32(s.voxel_size), rays / np.sqrt((rays ** 2).sum(axis=0)))
+        step = np.matmul(R * np.float32(s.voxel_size), local / np.sqrt((local ** 2).sum(axis=0)))
         points = np.concatenate([points + np.float32(j) * step for j in range(-m, m + 1)], axis=1)
     return np.floor(points, out=points).astype(np.int32)
+
+
+@functools.lru_cache(maxsize=64)
+def _lattice_rays(focal_centre: tuple[float, float, float, float], height: int, width: int, stride: int,
+                  ou: int, ov: int) -> tuple[np.ndarray, np.ndarray]:
+    """x / z and y / z of the camera ray through each pixel of the sampling lattice (row-major, height x
+    width lattice points from pixel (ou, ov) every ``stride`` pixels), float32; ``focal_centre`` is
+    (fx, fy, cx, cy). Cached: a sequence reuses a few lattices."""
+    fx, fy, cx, cy = focal_centre
+    rx = ((np.arange(width) * stride + ou - cx) / fx).astype(np.float32)
+    ry = ((np.arange(height) * stride + ov - cy) / fy).astype(np.float32)
+    tables = np.tile(rx, height), np.repeat(ry, width)
+    for t in tables:
+        t.flags.writeable = False
+    return tables
 
 
 LUT_CELLS_PER_SAMPLE = 8
@@ -226,9 +242,11 @@ def _starts(sorted_keys: np.ndarray) -> np.ndarray:
     return first
 
 
-def _mean_labels(rows: np.ndarray, labels: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per voxel, the share of its samples with each label: ((u, k) float32, (u,) sorted grid rows), from
-    the samples' grid rows (negative: none, left out) and labels.
+def _label_shares(rows: np.ndarray, labels: np.ndarray,
+                  k: int) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The voxels' class evidence from their samples' labels, sparse: (u,) sorted distinct grid rows, and
+    (index into them, class, share of the voxel's samples with that class) per distinct (voxel, class)
+    pair. ``rows`` are the samples' grid rows (negative: none, left out).
 
     One sort of (row, label) pairs packed into an int64 gives the count of every label of every voxel as
     run lengths, in memory order of the grid."""
@@ -237,15 +255,19 @@ def _mean_labels(rows: np.ndarray, labels: np.ndarray, k: int) -> tuple[np.ndarr
     key.sort()
     key = key[np.searchsorted(key, 0):]
     start = np.flatnonzero(_starts(key))
-    count = np.diff(start, append=len(key))
     run = key[start]
     vox = run >> shift
     first = _starts(vox)
-    row = np.cumsum(first) - 1
-    total = np.diff(start[first], append=len(key))
-    evidence = np.zeros((len(total), k), dtype=np.float32)
-    evidence.reshape(-1)[row * k + (run & ((1 << shift) - 1))] = np.divide(count, total[row], dtype=np.float32)
-    return evidence, vox[first]
+    count = np.empty(len(start), dtype=np.float32)
+    np.subtract(start[1:], start[:-1], out=count[:-1])
+    count[-1:] = len(key) - start[-1:]
+    voxel_start = start[first]
+    total = np.empty(len(voxel_start), dtype=np.float32)
+    np.subtract(voxel_start[1:], voxel_start[:-1], out=total[:-1])
+    total[-1:] = len(key) - voxel_start[-1:]
+    index = np.cumsum(first) - 1
+    count /= total[index]
+    return vox[first], (index, (run & ((1 << shift) - 1)).astype(np.intp), count)
 
 
 def _mean_probs(rows: np.ndarray, probs_of: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -34,11 +34,28 @@ def add_vision_evidence(beta: np.ndarray, evidence: np.ndarray, weight: float | 
     if w.ndim:
         w = w[..., None]
     out = np.add(beta, evidence if w.ndim == 0 and w == 1 else evidence * w, out=out, dtype=beta.dtype)
-    if cap is not None:
-        total = row_sums(out)
-        scale = np.minimum(np.asarray(1.0, beta.dtype), cap / np.maximum(total, np.finfo(beta.dtype).tiny))
-        out *= scale.astype(beta.dtype)[..., None]
-    return out
+    return out if cap is None else _cap_concentration(out, cap)
+
+
+def add_class_shares(beta: np.ndarray, rows: np.ndarray, classes: np.ndarray, shares: np.ndarray,
+                     weight: float = 1.0, cap: float | None = None) -> np.ndarray:
+    """Eq. (4) in place for sparse evidence, as hard labels give it: ``beta[rows[i], classes[i]] +=
+    weight * shares[i]`` (the (row, class) pairs distinct), then the concentration cap of
+    ``add_vision_evidence``, which this equals for the dense evidence the pairs describe. ``beta`` is
+    (n, k); returns it."""
+    k = beta.shape[1]
+    flat = beta.reshape(-1)
+    index = rows * k + classes
+    flat[index] += shares * np.asarray(weight, dtype=beta.dtype)
+    return beta if cap is None else _cap_concentration(beta, cap)
+
+
+def _cap_concentration(beta: np.ndarray, cap: float) -> np.ndarray:
+    """Rescale, in place, the elements of ``beta`` whose concentration exceeds ``cap`` to sum to ``cap``."""
+    total = row_sums(beta)
+    scale = np.minimum(np.asarray(1.0, beta.dtype), cap / np.maximum(total, np.finfo(beta.dtype).tiny))
+    beta *= scale.astype(beta.dtype)[..., None]
+    return beta
 
 
 def row_sums(x: np.ndarray) -> np.ndarray:

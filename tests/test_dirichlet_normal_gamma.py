@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from inference.dirichlet import add_vision_evidence, class_probabilities, entropy, one_hot
+from inference.dirichlet import add_class_shares, add_vision_evidence, class_probabilities, entropy, one_hot
 from inference.normal_gamma import (friction_mean, friction_pdf, friction_quantiles, friction_variance,
                                     predictive_logpdf)
 from inference.presets import PRESETS, get_preset
@@ -34,6 +34,31 @@ def test_concentration_cap_bounds_sum_and_keeps_probabilities():
         beta = add_vision_evidence(beta, np.array([0.7, 0.2, 0.1]), cap=10.0)
     assert beta.sum() == pytest.approx(10.0)
     np.testing.assert_allclose(class_probabilities(beta), [0.7, 0.2, 0.1], atol=1e-3)
+
+
+@pytest.mark.parametrize("cap", [None, 3.0])
+def test_sparse_class_shares_equal_the_dense_update_in_place(cap):
+    rng = np.random.default_rng(3)
+    beta = rng.uniform(0.1, 2.0, (50, 6)).astype(np.float32)
+    rows = np.repeat(np.arange(50), 2)
+    classes = np.concatenate([rng.choice(6, 2, replace=False) for _ in range(50)])
+    shares = np.tile(np.float32([0.75, 0.25]), 50)
+    dense = np.zeros_like(beta)
+    dense[rows, classes] = shares
+    expected = add_vision_evidence(beta, dense, weight=1.5, cap=cap)
+    out = add_class_shares(beta, rows, classes, shares, weight=1.5, cap=cap)
+    assert out is beta
+    np.testing.assert_allclose(out, expected, rtol=1e-6)
+    assert out.dtype == np.float32
+
+
+def test_vision_update_into_beta_itself():
+    beta = np.ones((4, 3), dtype=np.float32)
+    evidence = np.eye(3, dtype=np.float32)[[0, 1, 2, 0]]
+    expected = add_vision_evidence(beta, evidence, weight=2.0, cap=4.0)
+    out = add_vision_evidence(beta, evidence, weight=2.0, cap=4.0, out=beta)
+    assert out is beta
+    np.testing.assert_allclose(beta, expected)
 
 
 def test_entropy_of_uniform_and_certain():

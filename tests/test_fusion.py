@@ -183,6 +183,52 @@ def test_label_accuracy_with_noisy_depth():
     assert label_accuracy(noisy_map()) >= 0.98
 
 
+def test_one_frame_gives_each_voxel_the_mean_label_evidence_of_its_pixels():
+    """Against a direct per-pixel computation in float64: every sampled pixel's surface point, its nearest
+    voxel, the share of each label among the pixels reaching a voxel, eq. (4) with the cap."""
+    seq, frames = sequence()
+    f = frames[4]
+    rng = np.random.default_rng(5)
+    labels = f.labels.copy()
+    flip = (labels != UNKNOWN_LABEL) & (rng.random(labels.shape) < 0.3)
+    labels[flip] = rng.integers(0, LIB.k, flip.sum())
+    m = SemanticMap(LIB, voxel_size=VOXEL, pixel_stride=1)
+    m.integrate(f.depth, f.color, labels, seq.intrinsics, f.pose)
+
+    v, u = np.nonzero((f.depth > 0) & (f.depth <= m.settings.depth_max) & (labels != UNKNOWN_LABEL))
+    z = f.depth[v, u].astype(np.float64)
+    intr = seq.intrinsics
+    cam = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
+    voxel = np.floor((f.pose[:3, :3] @ cam + f.pose[:3, 3:]) / VOXEL + 0.5).astype(np.int64).T
+    keys, inverse = np.unique(voxel, axis=0, return_inverse=True)
+    counts = np.zeros((len(keys), LIB.k))
+    np.add.at(counts, (inverse.reshape(-1), labels[v, u]), 1.0)
+    beta0 = m.preset.initial_beta(LIB.k)
+    expected = beta0 + counts / counts.sum(axis=1, keepdims=True)
+    cap = m.preset.concentration_cap
+    expected *= np.minimum(1.0, cap / expected.sum(axis=1, keepdims=True))
+
+    # Open3D allocates the blocks around each point's ray; a point within half a voxel of a block face
+    # that its ray runs along can have its nearest voxel in a block the frame did not allocate.
+    rows = m.flat_indices(keys)
+    allocated = rows >= 0
+    assert allocated.mean() > 0.98
+    got, has = m.read_beta(rows[allocated])
+    assert has.all()
+    close = np.isclose(got, expected[allocated], rtol=1e-5, atol=1e-6).all(axis=1)
+    assert close.mean() > 0.995  # float32 rounding may put a point on the other side of a voxel boundary
+    assert np.count_nonzero(state(m)["beta"].any(axis=1)) == pytest.approx(allocated.sum(), rel=0.002)
+
+
+def test_block_lookup_through_the_table_or_np_unique_is_the_same(monkeypatch):
+    from fusion import integrate
+    table = state(build(voxel_size=0.02))
+    monkeypatch.setattr(integrate, "LUT_CELLS_PER_SAMPLE", 0)
+    unique = state(build(voxel_size=0.02))
+    np.testing.assert_array_equal(table["voxels"], unique["voxels"])
+    np.testing.assert_array_equal(table["beta"], unique["beta"])
+
+
 def test_probability_maps_equal_label_images():
     """One-hot probability maps give exactly the beta of the label images."""
     def one_hot(i, frame):
