@@ -128,8 +128,12 @@ def as_semantics(semantics: Any, camera: Camera, k: int) -> Semantics | None:
             raise InputError(f"semantics: expected a label image of shape {hw}, got {s.shape}")
         if s.dtype.kind not in "ui":
             raise InputError(f"semantics: a label image must be integer (uint8), got {s.dtype}")
-        out_of_range = s[(s >= k) | (s < 0)] if s.dtype != np.uint8 else s[s >= k]
-        bad = out_of_range[out_of_range != UNKNOWN_LABEL]
+        # uint8 (the usual case) in one pass: adding 1 wraps UNKNOWN_LABEL (255) to 0, classes to 1..k.
+        if s.dtype != np.uint8 or (s + np.uint8(1) > k).any():
+            out_of_range = s[(s >= k) | (s < 0)]
+            bad = out_of_range[out_of_range != UNKNOWN_LABEL]
+        else:
+            bad = s[:0]
         if bad.size:
             raise InputError(f"semantics: labels must be 0..{k - 1} (the library's classes) or "
                              f"{UNKNOWN_LABEL} (unknown); found {int(bad[0])}")

@@ -57,15 +57,23 @@ def integrate_frame(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, s
     blocks = integrate_geometry(smap, d, c, cam, T)
     smap.frames_integrated += 1
     if sem is None:
-        return FrameStats(int(blocks.shape[0]), 0, 0, 0)
+        return FrameStats(len(blocks.coords), 0, 0, 0)
     stride = smap.settings.pixel_stride or auto_stride(d, cam, smap.settings.voxel_size)
-    n_pix, n_vox = integrate_semantics(smap, d, sem, cam, T, stride, smap.frames_integrated - 1)
-    return FrameStats(int(blocks.shape[0]), n_pix, n_vox, stride)
+    n_pix, n_vox = integrate_semantics(smap, d, sem, cam, T, stride, smap.frames_integrated - 1, blocks)
+    return FrameStats(len(blocks.coords), n_pix, n_vox, stride)
+
+
+class FrameBlocks(NamedTuple):
+    """The blocks of a frame's truncation band, which Open3D allocated for it: (m, 3) int32 block
+    coordinates and (m,) int64 buffer indices (which block of the attribute arrays holds each)."""
+
+    coords: np.ndarray
+    buffer: np.ndarray
 
 
 def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, cam: Camera,
-                       T_wc: np.ndarray) -> o3c.Tensor:
-    """Open3D's own TSDF and colour integration of the frame; returns the frame's block coordinates."""
+                       T_wc: np.ndarray) -> FrameBlocks:
+    """Open3D's own TSDF and colour integration of the frame; returns the frame's blocks."""
     s = smap.settings
     dev = smap.device
     intr = o3c.Tensor(cam.K)
@@ -76,7 +84,8 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
                                                         s.trunc_voxel_multiplier)
     smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
     smap.last_block_coords = blocks
-    return blocks
+    buffer, _ = smap.grid.hashmap().find(blocks)
+    return FrameBlocks(blocks.cpu().numpy(), buffer.cpu().numpy().astype(np.int64))
 
 
 FLOAT32_EXACT = 2.0 ** 22
@@ -112,8 +121,10 @@ def auto_stride(depth: np.ndarray, cam: Camera, voxel_size: float) -> int:
 
 
 def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, cam: Camera,
-                        T_wc: np.ndarray, stride: int, frame_index: int) -> tuple[int, int]:
-    """Add the frame's class evidence to the voxels in the semantic band; returns (pixels, voxels) used.
+                        T_wc: np.ndarray, stride: int, frame_index: int,
+                        blocks: FrameBlocks) -> tuple[int, int]:
+    """Add the frame's class evidence to the voxels of the semantic band that lie in the frame's
+    ``blocks``; returns (pixels, voxels) used.
 
     The sampling lattice shifts by one pixel each frame (cycling through the stride x stride offsets), so
     over consecutive frames every pixel position contributes.
@@ -135,7 +146,7 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
         return 0, 0
     m = s.band_steps
     voxels = _band_voxels(cam, T_wc, s, pixels, d[valid], valid.shape, stride, ou, ov)
-    flat = _voxel_rows(smap, voxels)
+    flat = _voxel_rows(voxels, blocks, s.block_resolution, _label_bits(smap.k) if sem.labels is not None else 0)
     w, cap = smap.preset.frame_weight, smap.preset.concentration_cap
     if sem.labels is not None:
         rows, (index, classes, shares) = _label_shares(flat, np.tile(lab[valid], 2 * m + 1), smap.k)
@@ -192,44 +203,45 @@ def _lattice_rays(focal_centre: tuple[float, float, float, float], height: int, 
     return tables
 
 
-LUT_CELLS_PER_SAMPLE = 8
-"""``_voxel_rows`` finds blocks through a table over the frame's block box while the box has at most this
-many blocks per sample (a frame's box is usually far smaller), else through ``np.unique``."""
+TABLE_CELLS = 1 << 24
+"""``_voxel_rows`` looks blocks up in a table over the blocks' bounding box while it has at most this many
+cells (64 MiB of int32; a frame's box usually has thousands), else by sorting."""
 
 
-def _voxel_rows(smap: "SemanticMap", voxels: np.ndarray) -> np.ndarray:
-    """(n,) int64 grid row of each voxel (3, n), negative where its block is not allocated; one hash lookup
-    per distinct block, found through a table over the blocks' bounding box."""
-    res = smap.settings.block_resolution
+def _voxel_rows(voxels: np.ndarray, blocks: FrameBlocks, res: int, spare_bits: int = 0) -> np.ndarray:
+    """(n,) grid row of each voxel (3, n), negative where it is not in ``blocks``. Rows are int32 (faster
+    to sort) while shifting them left by ``spare_bits`` stays within int32, else int64."""
+    r3 = res ** 3
+    top = int(blocks.buffer.max(initial=0)) + 1
+    dtype = np.int32 if (top * r3) << spare_bits < 2 ** 31 else np.int64
     block = voxels // res
     local = voxels - block * res
-    low = block.min(axis=1).astype(np.int64)
-    dims = block.max(axis=1) - low + 1
+    low = np.minimum(block.min(axis=1), blocks.coords.min(axis=0, initial=2 ** 30)).astype(np.int64)
+    dims = np.maximum(block.max(axis=1), blocks.coords.max(axis=0, initial=-2 ** 30)) - low + 1
     cells = int(np.prod(dims))
     index = np.int64 if cells >= 2 ** 31 else np.int32
-    cell = (block[0] - low[0]).astype(index)
-    cell *= index(dims[1])
-    cell += block[1] - low[1]
-    cell *= index(dims[2])
-    cell += block[2] - low[2]
-    if cells <= LUT_CELLS_PER_SAMPLE * len(cell):
-        seen = np.zeros(cells, dtype=bool)
-        seen[cell] = True
-        distinct = np.flatnonzero(seen)
-        inverse = None
+
+    def cell_of(b: np.ndarray) -> np.ndarray:
+        """Row-major index of block coordinates (3, m) in the box."""
+        c = (b[0] - low[0]).astype(index)
+        c *= index(dims[1])
+        c += b[1] - low[1]
+        c *= index(dims[2])
+        c += b[2] - low[2]
+        return c
+
+    cell, known = cell_of(block), cell_of(blocks.coords.T)
+    base = (blocks.buffer * r3).astype(dtype)
+    if cells <= TABLE_CELLS:
+        table = np.full(cells, -r3, dtype=dtype)
+        table[known] = base
+        rows = np.take(table, cell)
     else:
+        order = np.argsort(known)
+        known, base = known[order], base[order]
         distinct, inverse = np.unique(cell, return_inverse=True)
-    coords = np.stack([distinct // (dims[1] * dims[2]), distinct // dims[2] % dims[1], distinct % dims[2]],
-                      axis=1) + low
-    found = smap.grid.hashmap().find(o3c.Tensor.from_numpy(coords.astype(np.int32)).to(smap.device))
-    r3 = res ** 3
-    base = np.where(found[1].cpu().numpy(), found[0].cpu().numpy().astype(np.int64) * r3, -r3)
-    if inverse is None:
-        table = np.empty(cells, dtype=np.int64)
-        table[distinct] = base
-        rows = table[cell]
-    else:
-        rows = base[inverse]
+        at = np.minimum(np.searchsorted(known, distinct), len(known) - 1)
+        rows = np.take(np.where(known[at] == distinct, base[at], dtype(-r3)), inverse)
     rows += local[0] + res * local[1] + res * res * local[2]
     return rows
 
@@ -242,6 +254,11 @@ def _starts(sorted_keys: np.ndarray) -> np.ndarray:
     return first
 
 
+def _label_bits(k: int) -> int:
+    """Bits that hold a class index 0..k-1."""
+    return max(1, (k - 1).bit_length())
+
+
 def _label_shares(rows: np.ndarray, labels: np.ndarray,
                   k: int) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """The voxels' class evidence from their samples' labels, sparse: (u,) sorted distinct grid rows, and
@@ -250,7 +267,7 @@ def _label_shares(rows: np.ndarray, labels: np.ndarray,
 
     One sort of (row, label) pairs packed into an int64 gives the count of every label of every voxel as
     run lengths, in memory order of the grid."""
-    shift = max(1, (k - 1).bit_length())
+    shift = _label_bits(k)
     key = (rows << shift) | labels
     key.sort()
     key = key[np.searchsorted(key, 0):]
@@ -265,8 +282,9 @@ def _label_shares(rows: np.ndarray, labels: np.ndarray,
     total = np.empty(len(voxel_start), dtype=np.float32)
     np.subtract(voxel_start[1:], voxel_start[:-1], out=total[:-1])
     total[-1:] = len(key) - voxel_start[-1:]
-    index = np.cumsum(first) - 1
-    count /= total[index]
+    index = np.cumsum(first, dtype=rows.dtype)
+    index -= 1
+    count /= np.take(total, index)
     return vox[first], (index, (run & ((1 << shift) - 1)).astype(np.intp), count)
 
 
@@ -278,6 +296,7 @@ def _mean_probs(rows: np.ndarray, probs_of: Callable[[np.ndarray], np.ndarray]) 
     The sample index rides in the low bits of the key, so one value sort (faster than an argsort) orders
     both."""
     bits = max(1, (len(rows) - 1).bit_length())
+    rows = rows.astype(np.int64, copy=False)
     if int(rows.max()) < 1 << (62 - bits):
         packed = (rows << bits) | np.arange(len(rows), dtype=np.int64)
         packed.sort()

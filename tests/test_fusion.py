@@ -220,10 +220,10 @@ def test_one_frame_gives_each_voxel_the_mean_label_evidence_of_its_pixels():
     assert np.count_nonzero(state(m)["beta"].any(axis=1)) == pytest.approx(allocated.sum(), rel=0.002)
 
 
-def test_block_lookup_through_the_table_or_np_unique_is_the_same(monkeypatch):
+def test_block_lookup_through_the_table_or_by_sorting_is_the_same(monkeypatch):
     from fusion import integrate
     table = state(build(voxel_size=0.02))
-    monkeypatch.setattr(integrate, "LUT_CELLS_PER_SAMPLE", 0)
+    monkeypatch.setattr(integrate, "TABLE_CELLS", 0)
     unique = state(build(voxel_size=0.02))
     np.testing.assert_array_equal(table["voxels"], unique["voxels"])
     np.testing.assert_array_equal(table["beta"], unique["beta"])
