@@ -41,12 +41,14 @@ def add_class_shares(beta: np.ndarray, rows: np.ndarray, classes: np.ndarray, sh
                      weight: float = 1.0, cap: float | None = None) -> np.ndarray:
     """Eq. (4) in place for sparse evidence, as hard labels give it: ``beta[rows[i], classes[i]] +=
     weight * shares[i]`` (the (row, class) pairs distinct), then the concentration cap of
-    ``add_vision_evidence``, which this equals for the dense evidence the pairs describe. ``beta`` is
-    (n, k); returns it."""
+    ``add_vision_evidence``, which this equals for the dense evidence the pairs describe. ``beta`` is a
+    C-contiguous (n, k) array; returns it."""
+    if not beta.flags.c_contiguous:
+        raise InputError("add_class_shares updates beta in place: it must be a C-contiguous (n, k) array")
     k = beta.shape[1]
     flat = beta.reshape(-1)
     index = rows * k + classes
-    flat[index] += shares * np.asarray(weight, dtype=beta.dtype)
+    np.put(flat, index, np.take(flat, index) + shares * np.asarray(weight, dtype=beta.dtype))
     return beta if cap is None else _cap_concentration(beta, cap)
 
 

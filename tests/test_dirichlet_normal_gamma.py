@@ -50,6 +50,8 @@ def test_sparse_class_shares_equal_the_dense_update_in_place(cap):
     assert out is beta
     np.testing.assert_allclose(out, expected, rtol=1e-6)
     assert out.dtype == np.float32
+    with pytest.raises(InputError, match="C-contiguous"):
+        add_class_shares(np.asfortranarray(beta), rows, classes, shares)
 
 
 def test_vision_update_into_beta_itself():
