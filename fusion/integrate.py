@@ -5,11 +5,12 @@ sampled valid pixel's ray is followed to its measured depth, the points within +
 (one voxel apart) are rounded to their nearest voxel, and the evidence of all pixels reaching a voxel is
 averaged, so each voxel gets one observation per frame: eq. (4), beta += frame_weight * mean evidence,
 through ``inference.dirichlet`` with the preset's concentration cap (``add_class_shares`` for label images,
-whose evidence is a few classes per voxel, ``add_vision_evidence`` for probability maps). Work is
-proportional to the sampled pixels and the voxels they reach, not to the frustum's voxels. The default pixel
-stride keeps the samples at most half a voxel apart on the nearest surfaces, so every voxel the surface
-crosses still gets evidence; fewer pixels per voxel average less within a frame, so against label noise
-that is independent from pixel to pixel, ``pixel_stride=1`` is more robust (and slower).
+whose evidence is a few classes per voxel, ``add_vision_evidence`` for probability maps). Evidence goes
+only to voxels of the blocks Open3D allocated for the frame (its truncation band), which are looked up once
+per frame. Work is proportional to the sampled pixels and the voxels they reach, not to the frustum's
+voxels. The default pixel stride keeps the samples at most half a voxel apart on the nearest surfaces, so
+every voxel the surface crosses still gets evidence; fewer pixels per voxel average less within a frame, so
+against label noise that is independent from pixel to pixel, ``pixel_stride=1`` is more robust (and slower).
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from inference.dirichlet import add_class_shares, add_vision_evidence
+from inference.dirichlet import add_class_shares, add_vision_evidence, row_sums
 from inference.errors import InputError
 from fusion.inputs import UNKNOWN_LABEL, Camera, Semantics, as_camera, as_color, as_depth, as_pose, as_semantics
 
@@ -134,49 +135,74 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
     d = depth[ov::stride, ou::stride]
     valid = (d > 0) & (d <= s.depth_max)
     if sem.labels is not None:
-        lab = sem.labels[ov::stride, ou::stride]
-        valid &= lab != UNKNOWN_LABEL
-    else:
-        probs = np.ascontiguousarray(sem.probs[ov::stride, ou::stride]).reshape(-1, smap.k)
-        total = probs.sum(axis=1)
-        valid &= (total > 0).reshape(valid.shape)
+        valid &= sem.labels[ov::stride, ou::stride] != UNKNOWN_LABEL
     pixels = np.flatnonzero(valid)
+    lattice = _lattice(tuple(cam.K[[0, 1, 0, 1], [0, 1, 2, 2]]), cam.width, *valid.shape, stride, ou, ov)
+    at = np.take(lattice.image_index, pixels)
+    if sem.probs is not None:
+        probs = np.take(sem.probs.reshape(-1, smap.k), at, axis=0)
+        total = row_sums(probs)
+        if not (total > 0).all():
+            keep = total > 0
+            pixels, at, probs, total = pixels[keep], at[keep], probs[keep], total[keep]
+        probs /= total[:, None]
     n = len(pixels)
     if n == 0:
         return 0, 0
     m = s.band_steps
-    voxels = _band_voxels(cam, T_wc, s, pixels, d[valid], valid.shape, stride, ou, ov)
+    voxels = _band_voxels(T_wc, s, lattice, pixels, np.take(depth.reshape(-1), at))
     flat = _voxel_rows(voxels, blocks, s.block_resolution, _label_bits(smap.k) if sem.labels is not None else 0)
     w, cap = smap.preset.frame_weight, smap.preset.concentration_cap
     if sem.labels is not None:
-        rows, (index, classes, shares) = _label_shares(flat, np.tile(lab[valid], 2 * m + 1), smap.k)
+        labels = np.take(sem.labels.reshape(-1), at)
+        rows, (index, classes, shares) = _label_shares(flat, np.tile(labels, 2 * m + 1) if m else labels, smap.k)
         beta, _ = smap.read_beta(rows)
         beta = add_class_shares(beta, index, classes, shares, weight=w, cap=cap)
     else:
-        def probs_of(sample: np.ndarray) -> np.ndarray:
-            """Normalised class probabilities of samples (sample j is pixel j mod n of the band)."""
-            px = pixels[sample % n if m else sample]
-            return np.take(probs, px, axis=0) / total[px][:, None]
-
-        evidence, rows = _mean_probs(flat, probs_of)
+        evidence, rows = _mean_probs(flat, lambda sample: np.take(probs, sample % n if m else sample, axis=0))
         beta, _ = smap.read_beta(rows)
         beta = add_vision_evidence(beta, evidence, weight=w, cap=cap, out=beta)
     smap.write_beta(rows, beta)
     return n, len(rows)
 
 
-def _band_voxels(cam: Camera, T_wc: np.ndarray, s: "MapSettings", pixels: np.ndarray, z: np.ndarray,
-                 lattice: tuple[int, int], stride: int, ou: int, ov: int) -> np.ndarray:
+class Lattice(NamedTuple):
+    """A sampling lattice of the image (every ``stride``-th pixel from an offset), per lattice point in
+    row-major order: the camera ray's x / z and y / z (float32) and the pixel's flat index in the image."""
+
+    ray_x: np.ndarray
+    ray_y: np.ndarray
+    image_index: np.ndarray
+
+
+@functools.lru_cache(maxsize=64)
+def _lattice(focal_centre: tuple[float, float, float, float], image_width: int, height: int, width: int,
+             stride: int, ou: int, ov: int) -> Lattice:
+    """The ``height`` x ``width`` lattice from pixel (ou, ov) every ``stride`` pixels of an image
+    ``image_width`` wide, for a camera with ``focal_centre`` (fx, fy, cx, cy). Cached: a sequence reuses a
+    few lattices."""
+    fx, fy, cx, cy = focal_centre
+    u = np.arange(width) * stride + ou
+    v = np.arange(height) * stride + ov
+    rx = ((u - cx) / fx).astype(np.float32)
+    ry = ((v - cy) / fy).astype(np.float32)
+    lattice = Lattice(np.tile(rx, height), np.repeat(ry, width), (v[:, None] * image_width + u).reshape(-1))
+    for table in lattice:
+        table.flags.writeable = False
+    return lattice
+
+
+def _band_voxels(T_wc: np.ndarray, s: "MapSettings", lattice: Lattice, pixels: np.ndarray,
+                 z: np.ndarray) -> np.ndarray:
     """(3, n (2m + 1)) int32 coordinates of the voxel nearest each point at depth z + j voxels along the
-    ray of each sampled pixel (flat indices ``pixels`` into the strided image, ``lattice`` (rows, columns)), for
-    j = -m..m of the semantic band, j-major.
+    ray of each sampled pixel (flat indices ``pixels`` into the ``lattice``), for j = -m..m of the semantic
+    band, j-major.
 
     Coordinates are float32 until they are integers (exact below 2^22 voxels, which ``_check_reach``
     ensures) and laid out one row per axis, so every step is a contiguous pass."""
-    rx, ry = _lattice_rays(tuple(cam.K[[0, 1, 0, 1], [0, 1, 2, 2]]), *lattice, stride, ou, ov)
     local = np.empty((3, len(pixels)), dtype=np.float32)
-    np.multiply(np.take(rx, pixels), z, out=local[0])
-    np.multiply(np.take(ry, pixels), z, out=local[1])
+    np.multiply(np.take(lattice.ray_x, pixels), z, out=local[0])
+    np.multiply(np.take(lattice.ray_y, pixels), z, out=local[1])
     local[2] = z
     R = (T_wc[:3, :3] / s.voxel_size).astype(np.float32)
     points = np.matmul(R, local)
@@ -186,21 +212,6 @@ def _band_voxels(cam: Camera, T_wc: np.ndarray, s: "MapSettings", pixels: np.nda
         step = np.matmul(R * np.float32(s.voxel_size), local / np.sqrt((local ** 2).sum(axis=0)))
         points = np.concatenate([points + np.float32(j) * step for j in range(-m, m + 1)], axis=1)
     return np.floor(points, out=points).astype(np.int32)
-
-
-@functools.lru_cache(maxsize=64)
-def _lattice_rays(focal_centre: tuple[float, float, float, float], height: int, width: int, stride: int,
-                  ou: int, ov: int) -> tuple[np.ndarray, np.ndarray]:
-    """x / z and y / z of the camera ray through each pixel of the sampling lattice (row-major, height x
-    width lattice points from pixel (ou, ov) every ``stride`` pixels), float32; ``focal_centre`` is
-    (fx, fy, cx, cy). Cached: a sequence reuses a few lattices."""
-    fx, fy, cx, cy = focal_centre
-    rx = ((np.arange(width) * stride + ou - cx) / fx).astype(np.float32)
-    ry = ((np.arange(height) * stride + ov - cy) / fy).astype(np.float32)
-    tables = np.tile(rx, height), np.repeat(ry, width)
-    for t in tables:
-        t.flags.writeable = False
-    return tables
 
 
 TABLE_CELLS = 1 << 24
