@@ -178,7 +178,7 @@ class SemanticMap:
             beta[ok] = self.read_attribute("beta", flat[ok])
         has = beta[:, 0] > 0
         if not has.all():
-            beta[~has] = self.initial_beta
+            beta[np.flatnonzero(~has)] = self.initial_beta
         return beta, has
 
     # -- sizes ----------------------------------------------------------------------------------------------
