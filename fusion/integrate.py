@@ -216,7 +216,7 @@ def _band_voxels(T_wc: np.ndarray, s: "MapSettings", lattice: Lattice, pixels: n
 
 TABLE_CELLS = 1 << 24
 """``_voxel_rows`` looks blocks up in a table over the blocks' bounding box while it has at most this many
-cells (64 MiB of int32; a frame's box usually has thousands), else by sorting."""
+cells (64 MiB as int32; a frame's box usually has thousands), else by sorting."""
 
 
 def _voxel_rows(voxels: np.ndarray, blocks: FrameBlocks, res: int, spare_bits: int = 0) -> np.ndarray:
@@ -276,8 +276,8 @@ def _label_shares(rows: np.ndarray, labels: np.ndarray,
     (index into them, class, share of the voxel's samples with that class) per distinct (voxel, class)
     pair. ``rows`` are the samples' grid rows (negative: none, left out).
 
-    One sort of (row, label) pairs packed into an int64 gives the count of every label of every voxel as
-    run lengths, in memory order of the grid."""
+    One sort of (row, label) pairs packed into one integer gives the count of every label of every voxel
+    as run lengths, in memory order of the grid."""
     shift = _label_bits(k)
     key = (rows << shift) | labels
     key.sort()
