@@ -341,8 +341,9 @@ def _write_trajectory(path: Path, mapper) -> None:
     atomic_write(path, lambda f: f.write((header + lines).encode("ascii")))
 
 
-def apply_probes(smap, probes: list[dict], seq=None) -> list[dict]:
-    """Apply parsed probes (scenes.formats.probes) to the map; returns one report per probe."""
+def apply_probes(smap, probes: list[dict], seq=None, tracked: dict[int, np.ndarray] | None = None) -> list[dict]:
+    """Apply parsed probes (scenes.formats.probes) to the map; returns one report per probe. A pixel probe
+    takes its frame's pose from ``tracked`` (frame -> pose, for a sequence mapped by tracking) or ``seq``."""
     out = []
     for j, p in enumerate(probes):
         samples = np.atleast_1d(np.asarray(p["friction"], dtype=np.float64))
@@ -354,9 +355,24 @@ def apply_probes(smap, probes: list[dict], seq=None) -> list[dict]:
         else:
             if seq is None:
                 raise InputError(f"probe {j}: a pixel probe needs the sequence (--seq) for the frame's pose")
-            r = smap.probe_pixel(seq.poses[p["frame"]], seq.intrinsics, *p["pixel"], samples, radius)
+            pose = _frame_pose(seq, tracked, p["frame"], j)
+            r = smap.probe_pixel(pose, seq.intrinsics, *p["pixel"], samples, radius)
         out.append(_probe_report(smap.library, r, j))
     return out
+
+
+def _frame_pose(seq, tracked: dict[int, np.ndarray] | None, frame: int, j: int) -> np.ndarray:
+    """The camera pose of a pixel probe's frame, in the map's coordinates."""
+    if tracked is not None:
+        if frame not in tracked:
+            raise InputError(f"probe {j}: frame {frame} was skipped, so tracking gave it no pose; probe a frame "
+                             "that was used, or a point or ray")
+        return tracked[frame]
+    pose = seq.poses[frame]
+    if not np.isfinite(pose).all():
+        raise InputError(f"probe {j}: the sequence has no camera poses to place a pixel in the map; give pixel "
+                         "probes to process --probes (it uses the tracked poses) or probe a point or ray")
+    return pose
 
 
 def _probe_report(library, r, j: int = 0) -> dict:
@@ -475,7 +491,7 @@ def cmd_process(a: argparse.Namespace) -> int:
         progress = Progress(len(seq.frames) - mapper.next_frame, "fusing", always=a.progress)
         mapper.run(progress, out, a.checkpoint_every)
         progress.close()
-        probes_report = apply_probes(mapper.smap, probes, seq)
+        probes_report = apply_probes(mapper.smap, probes, seq, mapper.trajectory if mapper.tracked else None)
         out.mkdir(exist_ok=True)
     except InputError:
         if created and out.exists():

@@ -1,9 +1,10 @@
 """Friction probes: find the touched surface, then update the voxels in contact by moment matching.
 
 A probe is a ray (from a pixel of a camera, or any origin and direction) or a world point. The surface along
-a ray is found with ``VoxelBlockGrid.ray_cast`` on a small virtual camera looking down the ray, then refined
-to the zero crossing of the trilinear TSDF within one truncation distance of it (Open3D's ray-cast depth is
-off by a few millimetres at 1 cm voxels, so its ``index`` / ``interp_ratio`` voxels are not used; the
+a ray is proposed by ``VoxelBlockGrid.ray_cast`` on a small virtual camera looking down the ray and decided
+by the first zero crossing of the trilinear TSDF from the ray's origin to one truncation distance past the
+proposal (Open3D 0.20's ray-cast depth is off by a few millimetres at 1 cm voxels, it passes over thin
+surfaces and stops at dips of grazed ones, so its ``index`` / ``interp_ratio`` voxels are not used; the
 contact set below replaces them). A point is moved onto the surface along the TSDF gradient.
 
 The contact voxels are the observed voxels (weight > 0) within ``contact_radius`` of the hit point and
@@ -143,7 +144,45 @@ def probe_point(smap: "SemanticMap", point: Any, samples: Any,
 
 
 def cast_ray(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, reach: float) -> float | None:
-    """Distance to the first surface along a unit-direction ray, or None: Open3D's ray cast, refined."""
+    """Distance to the first surface along a unit-direction ray, or None. Open3D's ray cast proposes it;
+    the first crossing of the trilinear TSDF from + to -, sampled from the origin, decides. Open3D 0.20
+    passes over thin surfaces (a few voxels of negative TSDF) and reports the dip of a grazed surface
+    at the edge of unobserved space as a hit (both seen in the room scene), so the samples run from the
+    origin to one truncation distance past the proposal. Without a crossing there, the proposal stands
+    unless every observed sample around it is positive (a dip); then the samples go on to ``reach``."""
+    trunc = smap.settings.sdf_trunc
+    t0 = _first_hit(smap, origin, direction, reach)
+    bound = reach if t0 is None else min(reach, t0 + trunc)
+    t, sdf, ok = _tsdf_along(smap, origin, direction, 0.0, bound)
+    hit = _first_crossing(t, sdf, ok)
+    if hit is not None or t0 is None:
+        return hit
+    near = ok & (t >= t0 - trunc)
+    if not near.any() or (sdf[near] <= 0).any():
+        return t0
+    return _first_crossing(*_tsdf_along(smap, origin, direction, bound, reach))
+
+
+def _tsdf_along(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, start: float,
+                end: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distances every quarter voxel from ``start`` to ``end`` along the ray, the trilinear TSDF there and
+    whether it is observed (``fusion.query.sample_tsdf``)."""
+    t = np.arange(start, end + 1e-9, smap.settings.voxel_size / 4)
+    sdf, _, ok = sample_tsdf(smap, origin + t[:, None] * direction)
+    return t, sdf, ok
+
+
+def _first_crossing(t: np.ndarray, sdf: np.ndarray, ok: np.ndarray) -> float | None:
+    """The first zero crossing from + to - between neighbouring observed samples, interpolated linearly."""
+    cross = np.flatnonzero(ok[:-1] & ok[1:] & (sdf[:-1] > 0) & (sdf[1:] <= 0))
+    if len(cross) == 0:
+        return None
+    i = cross[0]
+    return float(t[i] + (t[i + 1] - t[i]) * sdf[i] / (sdf[i] - sdf[i + 1]))
+
+
+def _first_hit(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, reach: float) -> float | None:
+    """Open3D's ray-cast distance to the first surface along the ray, or None."""
     s = smap.settings
     z = direction
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -166,7 +205,7 @@ def cast_ray(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, rea
                                      s.trunc_voxel_multiplier, 1)
         t0 = float(out["depth"].cpu().numpy()[int(c), int(c), 0])
         if t0 > 0:
-            return _refine(smap, origin, direction, t0)
+            return t0
     return None
 
 
@@ -181,19 +220,6 @@ def _ray_blocks(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, 
     keys = o3c.Tensor.from_numpy(near).to(smap.device)
     _, mask = smap.grid.hashmap().find(keys)
     return keys[mask]
-
-
-def _refine(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, t0: float) -> float:
-    """The zero crossing (from + to -) of the trilinear TSDF nearest before-or-after t0 within one truncation
-    distance, sampled every quarter voxel and interpolated linearly; t0 itself if there is none."""
-    s = smap.settings
-    t = np.arange(max(t0 - s.sdf_trunc, 0.0), t0 + s.sdf_trunc, s.voxel_size / 4)
-    sdf, _, ok = sample_tsdf(smap, origin + t[:, None] * direction)
-    cross = np.flatnonzero(ok[:-1] & ok[1:] & (sdf[:-1] > 0) & (sdf[1:] <= 0))
-    if len(cross) == 0:
-        return t0
-    i = cross[np.argmin(np.abs(t[cross] - t0))]
-    return float(t[i] + (t[i + 1] - t[i]) * sdf[i] / (sdf[i] - sdf[i + 1]))
 
 
 def contact_voxels(smap: "SemanticMap", point: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray,

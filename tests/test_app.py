@@ -92,9 +92,12 @@ def test_tracking_without_poses_on_noise_free_room(tmp_path):
     folder = tmp_path / "room"
     write_sequence(seq, folder)
     (folder / "poses.txt").unlink()
+    frame, (u, v) = 150, (160, 150)
+    probes = tmp_path / "probes.json"
+    probes.write_text(json.dumps([{"pixel": [u, v], "frame": frame, "friction": [0.5, 0.52]}]))
     out = tmp_path / "out"
     assert run("process", folder, "--out", out, "--segmenter", "labels", "--voxel-size", "0.02",
-               "--depth-max", "6", "--no-render", "--checkpoint-every", "0") == 0
+               "--depth-max", "6", "--no-render", "--checkpoint-every", "0", "--probes", probes) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tracked"] and summary["frames"]["used"] == 180
     rows = [l.split() for l in (out / "trajectory.txt").read_text().splitlines() if not l.startswith("#")]
@@ -105,6 +108,13 @@ def test_tracking_without_poses_on_noise_free_room(tmp_path):
     rmse = float(np.sqrt(np.mean(np.sum((est_world - gt[:, :3, 3]) ** 2, axis=1))))
     assert rmse <= 0.02, rmse
     assert summary["label_accuracy"] >= 0.95
+    # a pixel probe is placed with the tracked pose of its frame: it touches what that pixel saw
+    probe = summary["probes"][0]
+    assert probe["hit"]
+    intr, z = seq.intrinsics, float(seq.frames[frame].depth[v, u])
+    seen = gt[frame] @ np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z, 1.0])
+    hit = gt[0] @ np.append(probe["point"], 1.0)
+    assert np.linalg.norm(hit[:3] - seen[:3]) <= 0.05
 
 
 def test_demo_corrects_the_ice_patch_and_draws_it(tmp_path, capsys):

@@ -276,8 +276,10 @@ def test_beta_stays_normal_float32_over_long_recordings():
     beta = state(m)["beta"]
     seen = beta[:, 0] > 0
     assert seen.sum() > 10 and np.all(beta[seen] >= np.finfo(np.float32).tiny)
-    o, d = pixel_ray(f, seq.intrinsics, W / 2, H / 2)
-    assert m.probe_ray(o, d, [0.5, 0.6]).hit
+    intr, z = seq.intrinsics, float(f.depth[H // 2, W // 2])
+    seen = f.pose[:3, :3] @ np.array([(W / 2 - intr.cx) / intr.fx * z, (H / 2 - intr.cy) / intr.fy * z, z])
+    probe = m.probe_point(seen + f.pose[:3, 3], [0.5, 0.6])
+    assert probe.hit and np.all(np.isfinite(probe.probs_after)) and probe.probs_after.sum() == pytest.approx(1.0)
 
 
 # -- probes ---------------------------------------------------------------------------------------------------
@@ -346,6 +348,34 @@ def test_probe_moves_camouflaged_cone_towards_its_true_material():
     assert r.hit, r.reason
     assert r.label_before == cc and r.label_after == hr
     assert m.query(r.point).label[0] == hr
+
+
+def test_pixel_probes_touch_the_surface_of_the_extracted_mesh():
+    """Rays from the cameras of a noise-free room meet the map where they meet its mesh (within a voxel):
+    Open3D's ray cast alone passes over thin surfaces and stops at dips of grazed ones (6 of 399 rays)."""
+    seq = make_scene("room", noise=False, frames=60, width=320, height=240, seed=0)
+    frames = list(seq.frames)
+    voxel = 0.02
+    m = SemanticMap(LIB, voxel_size=voxel, depth_max=6.0)
+    for f in frames:
+        m.integrate(f.depth, f.color, None, seq.intrinsics, f.pose)
+    mesh = m.extract_mesh()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3c.Tensor(mesh.vertices.astype(np.float32)), o3c.Tensor(mesh.triangles.astype(np.uint32)))
+    rng, intr = np.random.default_rng(1), seq.intrinsics
+    agree, rays = 0, 0
+    for _ in range(400):
+        f = frames[rng.integers(len(frames))]
+        u, v = int(rng.integers(intr.width)), int(rng.integers(intr.height))
+        o, d = pixel_ray(f, intr, u, v)
+        t_mesh = float(scene.cast_rays(o3c.Tensor(np.r_[o, d][None].astype(np.float32)))["t_hit"].numpy()[0])
+        r = m.probe_pixel(f.pose, intr, u, v, [0.5])
+        if not t_mesh <= 5.5:  # inf where the ray meets no triangle; 5.5 m stays inside the probe's reach
+            continue
+        rays += 1
+        agree += r.hit and abs(np.linalg.norm(r.point - o) - t_mesh) <= voxel
+    assert rays > 350
+    assert agree >= 0.995 * rays, (agree, rays)
 
 
 def test_missed_ray_changes_nothing():

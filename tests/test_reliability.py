@@ -149,6 +149,16 @@ def test_bad_probe_gets_one_error_line_and_leaves_the_map(case, mapped, tmp_path
     expect_error(capsys, ["probe", m, *args], tmp_path, contains)
 
 
+def test_pixel_probe_with_a_sequence_without_poses(mapped, cone_small, tmp_path, capsys):
+    seq = tmp_path / "unposed"
+    shutil.copytree(cone_small, seq)
+    (seq / "poses.txt").unlink()
+    m = tmp_path / "map.npz"
+    shutil.copy(mapped / "map.npz", m)
+    expect_error(capsys, ["probe", m, "--friction", "0.5", "--pixel", "80", "60", "--frame", "1", "--seq", seq],
+                 tmp_path, "no camera poses")
+
+
 def test_probe_on_an_empty_map(tmp_path, capsys):
     from fusion import SemanticMap
     from inference.library import default_library
