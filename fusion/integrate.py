@@ -80,7 +80,7 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
     intr = o3c.Tensor(cam.K)
     extr = o3c.Tensor(np.linalg.inv(T_wc))
     d_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth)).to(dev))
-    c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(color.astype(np.float32) / np.float32(255)).to(dev))
+    c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.divide(color, np.float32(255), dtype=np.float32)).to(dev))
     blocks = smap.grid.compute_unique_block_coordinates(d_img, intr, extr, 1.0, s.depth_max,
                                                         s.trunc_voxel_multiplier)
     smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
