@@ -229,14 +229,15 @@ def test_block_lookup_through_the_table_or_by_sorting_is_the_same(monkeypatch):
     np.testing.assert_array_equal(table["beta"], unique["beta"])
 
 
-def test_probability_maps_equal_label_images():
-    """One-hot probability maps give exactly the beta of the label images."""
+@pytest.mark.parametrize("band", [0.0, 0.02])
+def test_probability_maps_equal_label_images(band):
+    """One-hot probability maps give exactly the beta of the label images (also across a semantic band)."""
     def one_hot(i, frame):
         p = np.zeros(frame.labels.shape + (LIB.k,), dtype=np.float32)
         known = frame.labels != UNKNOWN_LABEL
         p[known, frame.labels[known]] = 1.0
         return p
-    a, b = state(build(one_hot, voxel_size=0.02)), state(build(voxel_size=0.02))
+    a, b = state(build(one_hot, voxel_size=0.02, semantic_band=band)), state(build(voxel_size=0.02, semantic_band=band))
     np.testing.assert_allclose(a["beta"], b["beta"], rtol=1e-6, atol=1e-7)
 
 
