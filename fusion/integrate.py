@@ -85,6 +85,7 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
                                                         s.trunc_voxel_multiplier)
     smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
     smap.last_block_coords = blocks
+    # Looked up now, while Open3D's worker threads are awake: the same find costs ten times more later.
     buffer, _ = smap.grid.hashmap().find(blocks)
     return FrameBlocks(blocks.cpu().numpy(), buffer.cpu().numpy().astype(np.int64))
 
