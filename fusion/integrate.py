@@ -146,7 +146,8 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
         if not (total > 0).all():
             keep = total > 0
             pixels, at, probs, total = pixels[keep], at[keep], probs[keep], total[keep]
-        probs /= total[:, None]
+        if len(total) and np.abs(total - 1).max() > 1e-6:  # a softmax output is normalised already
+            probs /= total[:, None]
     n = len(pixels)
     if n == 0:
         return 0, 0
@@ -322,7 +323,8 @@ def _mean_probs(rows: np.ndarray, probs_of: Callable[[np.ndarray], np.ndarray]) 
     first = _starts(key)
     sums = _run_sums(lambda i: probs_of(order[i]), first)
     count = np.diff(np.flatnonzero(first), append=len(key))
-    return sums / count[:, None].astype(np.float32), key[first]
+    sums /= count[:, None].astype(np.float32)
+    return sums, key[first]
 
 
 def _run_sums(rows_of: Callable[[np.ndarray], np.ndarray], first: np.ndarray) -> np.ndarray:
