@@ -25,9 +25,6 @@ import open3d as o3d
 import open3d.core as o3c
 
 from inference.bmm import bmm_update_sequence
-
-BETA_FLOOR = 1e-30
-"""Smallest stored Dirichlet parameter: well inside float32's normal range, negligible beside any evidence."""
 from inference.dirichlet import class_probabilities
 from inference.errors import InputError
 from fusion.inputs import as_camera, as_direction, as_points, as_pose, as_samples, positive
@@ -254,8 +251,7 @@ def _touch(smap: "SemanticMap", point: np.ndarray, samples: np.ndarray, radius: 
     ng = smap.ng.read(flat, voxels)
     before = w @ class_probabilities(beta.astype(np.float64))
     new_beta, *new_ng = bmm_update_sequence(beta, *ng, samples)
-    # Classes a drag rules out shrink geometrically; keep them representable in the float32 grid (> 0).
-    new_beta = np.maximum(new_beta, BETA_FLOOR)
+    # Classes a drag rules out shrink geometrically; storage floors them (in place) to stay positive.
     smap.write_beta(flat, new_beta)
     smap.ng.write(flat, voxels, tuple(new_ng))
     after = w @ class_probabilities(new_beta)
