@@ -6,7 +6,8 @@ look-alike, 20% on the truth and 5% spread over the rest; then contiguous runs o
 truth are applied one sample at a time with ``bmm_update``. Reported: the share of runs in which the truth
 becomes the top class within 20 samples, the median number of samples it took, and the false-flip rate when
 vision was right (probes from the look-alike itself, vision 75% on it and 20% on the other): the share of runs
-whose top class after 20 samples is not the probed material.
+whose top class after 20 samples is not the probed material. A calibration sweep varies the preset's cap and
+kappa_max, and how many of the 20 drag samples are applied (drags are strongly autocorrelated).
 """
 from __future__ import annotations
 
@@ -47,9 +48,10 @@ def vision_state(preset: Preset, lib: MaterialLibrary, top: str, second: str, fr
 
 
 def run_case(preset: Preset, lib: MaterialLibrary, top: str, second: str, probed: str,
-             frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """(first sample index at which ``probed`` is the top class or -1, final top class) for every run."""
-    runs = probe_runs(probed)
+             frames: int, every: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(first sample index at which ``probed`` is the top class or -1, final top class) for every run,
+    applying every ``every``-th sample of each run."""
+    runs = probe_runs(probed)[:, ::every]
     n = len(runs)
     a, kappa, b, gamma = (np.tile(x, (n, 1)) for x in preset.normal_gamma_prior(lib))
     beta = np.tile(vision_state(preset, lib, top, second, frames), (n, 1))
@@ -61,12 +63,12 @@ def run_case(preset: Preset, lib: MaterialLibrary, top: str, second: str, probed
     return first, beta.argmax(axis=-1)
 
 
-def efficacy(preset: Preset, frames: int, lib: MaterialLibrary | None = None) -> list[dict]:
+def efficacy(preset: Preset, frames: int, lib: MaterialLibrary | None = None, every: int = 1) -> list[dict]:
     lib = lib or measured_library()
     out = []
     for truth, look in CASES:
-        first, _ = run_case(preset, lib, look, truth, truth, frames)
-        _, final_right = run_case(preset, lib, look, truth, look, frames)
+        first, _ = run_case(preset, lib, look, truth, truth, frames, every)
+        _, final_right = run_case(preset, lib, look, truth, look, frames, every)
         flipped_to = np.bincount(final_right[final_right != lib.index(look)], minlength=lib.k)
         out.append({"truth": truth, "look": look, "runs": len(first),
                     "corrected": float((first > 0).mean()),
@@ -106,10 +108,14 @@ def run() -> list[dict]:
                      separability(truth, look) * 100, "unit": "%",
                      "note": "friction alone tells them apart only this often"})
     base = get_preset("default")
-    for cap, kmax in ((3.0, 1000.0), (5.0, 1000.0), (10.0, 1000.0), (20.0, 1000.0), (5.0, 20.0), (5.0, 1.0)):
-        res = efficacy(replace(base, concentration_cap=cap, kappa_max=kmax), 100)
-        rows.append({"name": f"calibration sweep: cap {cap:g}, kappa_max {kmax:g}",
-                     "value": min(r["corrected"] for r in res) * 100,
+    sweep = [(f"cap {cap:g}, kappa_max {kmax:g}", replace(base, concentration_cap=cap, kappa_max=kmax), 1)
+             for cap, kmax in ((3.0, 1000.0), (5.0, 1000.0), (10.0, 1000.0), (20.0, 1000.0), (5.0, 20.0), (5.0, 1.0))]
+    # Drags are strongly autocorrelated (lag-1 0.85-0.91 in the held-out runs): fewer, spaced samples of
+    # the same 20 carry nearly the same information and less false certainty.
+    sweep += [(f"default, 1 in {n} of the 20 drag samples", base, n) for n in (2, 4)]
+    for label, preset, every in sweep:
+        res = efficacy(preset, 100, every=every)
+        rows.append({"name": f"calibration sweep: {label}", "value": min(r["corrected"] for r in res) * 100,
                      "unit": "% worst", "note": "corrected " + ", ".join(f"{r['truth']} {r['corrected']:.0%}" for r in res)
                      + "; false flips " + ", ".join(f"{r['look']} {r['false_flip']:.0%}" for r in res)})
     return rows
