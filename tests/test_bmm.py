@@ -59,6 +59,11 @@ def random_state(rng, k):
     return beta, a, kappa, b, gamma
 
 
+def random_batch(rng, n, k):
+    """n random states stacked: [beta, a, kappa, b, gamma], each (n, k)."""
+    return [np.stack(x) for x in zip(*(random_state(rng, k) for _ in range(n)))]
+
+
 def test_bmm_update_matches_exact_posterior_on_random_inputs():
     rng = np.random.default_rng(7)
     for _ in range(60):
@@ -79,7 +84,7 @@ def test_bmm_update_matches_exact_posterior_on_random_inputs():
 def test_bmm_update_vectorised_equals_elementwise():
     rng = np.random.default_rng(3)
     n, k = 50, 6
-    state = [np.stack(x) for x in zip(*(random_state(rng, k) for _ in range(n)))]
+    state = random_batch(rng, n, k)
     psi = rng.uniform(0, 1, n)
     batch = bmm_update(*state, psi)
     for i in range(n):
@@ -182,7 +187,7 @@ def test_large_batches_processed_in_blocks_equal_one_block():
     import inference.bmm as bmm_mod
     rng = np.random.default_rng(9)
     n, k = 20_000, 5
-    state = [np.stack(x) for x in zip(*(random_state(rng, k) for _ in range(n)))]
+    state = random_batch(rng, n, k)
     psi = rng.uniform(0, 1, n)
     full = bmm_update(*state, psi)
     old = bmm_mod._CHUNK
