@@ -1,446 +1,72 @@
 #!/usr/bin/env python3
 """touchmap: RGB-D recordings to semantic 3D maps whose materials and friction are corrected by touch.
 
-The thin shell: it parses commands, reads and validates input, reports progress, and writes outputs; the work
-is done by scenes (frames), segmentation (class probabilities), fusion (the map) and inference (every Bayesian
-step). Bad input ends with one line `error: ...` and exit status 2 (`--debug` shows the traceback).
+The thin shell: it parses commands, checks the command line, reports progress and prints; the work is done
+by the packages (scenes: frames; segmentation: class probabilities; fusion: the map, the pipeline and its
+outputs; inference: every Bayesian step), which Python code can call directly (README: Python API). Bad
+input ends with one line `error: ...` and exit status 2 (`--debug` shows the traceback).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from fusion.settings import MapSettings
 from inference.errors import InputError
 
 EXIT_USAGE = 2
-UNKNOWN_LABEL = 255
-"""Label of a vertex or pixel with no class evidence (as in label images and mesh.ply)."""
+DEFAULTS = MapSettings()
 
 
 # ------------------------------------------------------------------------------------------------- progress
 
 class Progress:
     """A one-line progress bar on stderr: count, rate and time left; quiet when stderr is not a terminal
-    unless ``always`` (then it prints a line every 10%)."""
+    unless ``always`` (then it prints a line every 10%). Called as ``progress(done, total)``."""
 
-    def __init__(self, total: int, label: str, unit: str = "frames", always: bool = False) -> None:
-        self.total, self.label, self.unit = max(total, 1), label, unit
+    def __init__(self, label: str, unit: str = "frames", always: bool = False) -> None:
+        self.label, self.unit = label, unit
         self.tty = sys.stderr.isatty()
         self.always = always
         self.start = time.perf_counter()
-        self.done = 0
         self._last_decile = -1
 
-    def update(self, n: int = 1, note: str = "") -> None:
-        self.done += n
+    def __call__(self, done: int, total: int) -> None:
+        total = max(total, 1)
         elapsed = time.perf_counter() - self.start
-        rate = self.done / elapsed if elapsed > 0 else 0.0
-        left = (self.total - self.done) / rate if rate > 0 else 0.0
-        frac = min(self.done / self.total, 1.0)
+        rate = done / elapsed if elapsed > 0 else 0.0
+        left = (total - done) / rate if rate > 0 else 0.0
+        frac = min(done / total, 1.0)
         if self.tty:
             bar = "#" * int(frac * 30)
-            sys.stderr.write(f"\r{self.label} [{bar:<30}] {self.done}/{self.total} {self.unit} "
-                             f"{rate:5.1f}/s, {left:4.0f}s left {note:<24}")
+            sys.stderr.write(f"\r{self.label} [{bar:<30}] {done}/{total} {self.unit} {rate:5.1f}/s, "
+                             f"{left:4.0f}s left")
+            if done >= total:
+                sys.stderr.write("\n")
             sys.stderr.flush()
         elif self.always and int(frac * 10) != self._last_decile:
             self._last_decile = int(frac * 10)
-            print(f"{self.label}: {self.done}/{self.total} {self.unit} ({rate:.1f}/s, {left:.0f}s left)",
+            print(f"{self.label}: {done}/{total} {self.unit} ({rate:.1f}/s, {left:.0f}s left)",
                   file=sys.stderr, flush=True)
 
-    def close(self) -> None:
-        if self.tty:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
 
+# ---------------------------------------------------------------------------------------------- helpers
 
-# ------------------------------------------------------------------------------------------------ inputs
-
-def _library(path: str | None):
-    from inference.library import default_library, load_library
-
-    return load_library(path) if path else default_library()
-
-
-def _read_sequence(folder: str, fmt: str, intrinsics: str | None):
+def _read_sequence(folder: str, fmt: str = "auto", intrinsics: str | None = None):
     from scenes import read_any, read_report
 
     seq, detected = read_any(folder, fmt, intrinsics)
     if len(seq.frames) == 0:
         raise InputError(f"{folder}: the sequence has no frames")
     return seq, detected, read_report(seq)
-
-
-def _label_remap(seq, library) -> "np.ndarray":
-    """Lookup table from the sequence's label indices (materials.json) to library indices; 255 stays unknown."""
-    if not seq.materials:
-        raise InputError("--segmenter labels needs the sequence's materials.json (names of its label indices)")
-    aliases = library.alias_map()
-    table = np.full(256, 255, dtype=np.uint8)
-    for i, name in enumerate(seq.materials):
-        if name.lower() not in aliases:
-            raise InputError(f"materials.json: material {name!r} is not in the library "
-                             f"({', '.join(library.names)}); pass --library with it")
-        table[i] = aliases[name.lower()]
-    return table
-
-
-def _check_frame(frame, depth_max: float) -> str | None:
-    """Why a decoded frame cannot be used (None if it can)."""
-    d = frame.depth
-    if not np.isfinite(d).all():
-        return "depth has NaN or inf"
-    if not ((d > 0) & (d <= depth_max)).any():
-        return f"no valid depth (all zero, saturated or beyond --depth-max {depth_max:g} m)"
-    return None
-
-
-def _block_count(seq, voxel_size: float, depth_max: float, samples: int = 12) -> int:
-    """Initial grid capacity from a sample of the frames (poses known) or the first frame (tracked)."""
-    from fusion.grid import DEFAULT_BLOCK_COUNT
-    from fusion.sizing import estimate_block_count
-    from fusion.settings import MapSettings
-    from scenes import FrameError, has_poses
-
-    n = len(seq.frames)
-    picks = np.linspace(0, n - 1, min(samples, n)).astype(int) if has_poses(seq) else np.array([0])
-    views = []
-    for i in picks:
-        try:
-            f = seq.frames[int(i)]
-        except FrameError:
-            continue
-        views.append((f.depth, f.pose if has_poses(seq) else np.eye(4)))
-    res = MapSettings.block_resolution
-    estimate = estimate_block_count(views, seq.intrinsics.matrix(), voxel_size, res, depth_max)
-    return max(estimate * (1 if has_poses(seq) else 4), DEFAULT_BLOCK_COUNT)
-
-
-# ---------------------------------------------------------------------------------------------- mapping
-
-class Mapper:
-    """Feeds a sequence's frames through segmentation into a SemanticMap (tracking the camera if the
-    sequence has no poses), keeping what summary.json reports; checkpoints and resumes."""
-
-    def __init__(self, seq, smap, segmenter: str, model=None, gt_every: int = 2) -> None:
-        from fusion.evaluation import GroundTruthViews
-        from fusion.tracking import ModelView
-        from scenes import has_poses
-
-        self.seq, self.smap, self.mode, self.model = seq, smap, segmenter, model
-        self.K = seq.intrinsics.matrix()
-        self.tracked = not has_poses(seq)
-        self.view = ModelView() if self.tracked else None
-        self.remap = None
-        if segmenter == "labels":
-            self.remap = _label_remap(seq, smap.library)
-        elif seq.materials:
-            try:  # label images as ground truth only: without a mapping there is no accuracy to report
-                self.remap = _label_remap(seq, smap.library)
-            except InputError:
-                pass
-        self.truth = GroundTruthViews(self.K, gt_every)
-        self.next_frame = 0
-        self.used: list[int] = []
-        self.skipped: list[dict] = []
-        self.trajectory: dict[int, np.ndarray] = {}
-        self.seconds = {"io": 0.0, "segmentation": 0.0, "fusion": 0.0, "tracking": 0.0}
-
-    def step(self, i: int) -> None:
-        """Read, check, segment, (track) and integrate frame ``i``; a bad frame is skipped with its reason."""
-        from scenes import FrameError
-
-        t0 = time.perf_counter()
-        try:
-            frame = self.seq.frames[i]
-        except FrameError as e:
-            self.skipped.append({"frame": i, "reason": str(e)})
-            return
-        reason = _check_frame(frame, self.smap.settings.depth_max)
-        t1 = time.perf_counter()
-        self.seconds["io"] += t1 - t0
-        if reason:
-            self.skipped.append({"frame": i, "reason": reason})
-            return
-        labels = None if frame.labels is None or self.remap is None else self.remap[frame.labels]
-        if self.mode == "onnx":
-            semantics = self.model.predict(frame.color)
-        elif self.mode == "labels":
-            if frame.labels is None:
-                self.skipped.append({"frame": i, "reason": "no labels image (--segmenter labels)"})
-                return
-            semantics = labels
-        else:
-            semantics = None
-        t2 = time.perf_counter()
-        self.seconds["segmentation"] += t2 - t1
-        pose = frame.pose
-        if self.tracked:
-            from fusion.tracking import track_frame
-
-            if not self.trajectory:
-                pose = np.eye(4)
-            else:
-                last = self.trajectory[max(self.trajectory)]
-                try:
-                    pose = track_frame(self.smap, self.view, frame.depth, self.K, last).T_wc
-                except InputError as e:
-                    self.skipped.append({"frame": i, "reason": str(e)})
-                    return
-        t3 = time.perf_counter()
-        self.seconds["tracking"] += t3 - t2
-        self.smap.integrate(frame.depth, frame.color, semantics, self.seq.intrinsics, pose)
-        if self.view is not None:
-            self.view.integrated(i)
-        self.seconds["fusion"] += time.perf_counter() - t3
-        self.used.append(i)
-        if self.tracked:
-            self.trajectory[i] = pose
-        self.truth.add(i, pose, frame.depth, labels, frame.instances)
-
-    def run(self, progress: Progress | None = None, checkpoint: "Path | None" = None, every: int = 0) -> None:
-        n = len(self.seq.frames)
-        if self.view is not None and every % self.view.refresh:
-            every += self.view.refresh - every % self.view.refresh  # resume where the model view is rebuilt
-        for i in range(self.next_frame, n):
-            self.step(i)
-            self.next_frame = i + 1
-            if progress:
-                progress.update(1)
-            if checkpoint is not None and every and i > 0 and i % every == 0 and i + 1 < n:
-                self.save_checkpoint(checkpoint)
-        if not self.used:
-            reasons = "; ".join(sorted({s["reason"] for s in self.skipped}))[:300]
-            raise InputError(f"no frame of the sequence could be used ({reasons})")
-
-    # -- checkpoints -------------------------------------------------------------------------------------
-
-    def _state(self) -> dict:
-        return {"next_frame": self.next_frame, "used": self.used, "skipped": self.skipped,
-                "trajectory": {str(k): v.tolist() for k, v in self.trajectory.items()},
-                "seconds": self.seconds, "frames": len(self.seq.frames)}
-
-    def save_checkpoint(self, folder: Path) -> None:
-        """The map and the ground-truth views under names carrying the frame count, then the loop's state
-        naming them (each file atomic; the state last), then the previous checkpoint's files: a kill at any
-        point leaves a state whose files are complete and consistent with it."""
-        from fusion import save_map
-        from scenes.formats.files import atomic_write
-
-        folder.mkdir(exist_ok=True)
-        tag = f"{self.next_frame:06d}"
-        save_map(self.smap, folder / f"checkpoint-{tag}.npz")
-        truth = {}
-        for j, (T, d, lab, ins) in enumerate(zip(self.truth.poses, self.truth.depths, self.truth.labels,
-                                                 self.truth.instances)):
-            truth[f"pose_{j}"], truth[f"depth_{j}"], truth[f"labels_{j}"] = T, d, lab
-            if ins is not None:
-                truth[f"instances_{j}"] = ins
-        atomic_write(folder / f"checkpoint-{tag}-truth.npz", lambda f: np.savez(f, **truth))
-        state = dict(self._state(), truth_views=len(self.truth), tag=tag)
-        atomic_write(folder / "checkpoint.json", lambda f: f.write(json.dumps(state).encode()))
-        _clear_checkpoint(folder, keep=tag)
-
-    def load_checkpoint(self, folder: Path) -> None:
-        from fusion import load_map
-
-        path = folder / "checkpoint.json"
-        try:
-            state = json.loads(path.read_text())
-            n_views = int(state["truth_views"])
-            tag = str(state["tag"])
-            self.next_frame = int(state["next_frame"])
-            used, skipped, traj = state["used"], state["skipped"], state["trajectory"]
-            seconds = state["seconds"]
-            frames = int(state["frames"])
-        except FileNotFoundError:
-            raise InputError(f"{path}: no checkpoint to resume from (run without --resume)") from None
-        except (ValueError, KeyError, TypeError):
-            raise InputError(f"{path}: not a checkpoint written by this program") from None
-        if frames != len(self.seq.frames):
-            raise InputError(f"{path}: the checkpoint is for a sequence of {frames} frames, this one has "
-                             f"{len(self.seq.frames)}")
-        self.smap = load_map(folder / f"checkpoint-{tag}.npz", str(self.smap.device))
-        try:
-            with np.load(folder / f"checkpoint-{tag}-truth.npz", allow_pickle=False) as z:
-                for j in range(n_views):
-                    self.truth.poses.append(z[f"pose_{j}"])
-                    self.truth.depths.append(z[f"depth_{j}"])
-                    self.truth.labels.append(z[f"labels_{j}"])
-                    self.truth.instances.append(z[f"instances_{j}"] if f"instances_{j}" in z else None)
-        except (OSError, ValueError, KeyError) as e:
-            raise InputError(f"{folder / f'checkpoint-{tag}-truth.npz'}: unreadable checkpoint "
-                             f"({e.__class__.__name__})") from None
-        self.used, self.skipped, self.seconds = list(used), list(skipped), dict(seconds)
-        self.trajectory = {int(k): np.array(v) for k, v in traj.items()}
-
-
-def _clear_checkpoint(folder: Path, keep: str | None = None) -> None:
-    """Remove checkpoint files (all, or all but those of checkpoint ``keep``)."""
-    for p in folder.glob("checkpoint*"):
-        if keep is None or (p.name != "checkpoint.json" and not p.name.startswith(f"checkpoint-{keep}")):
-            p.unlink(missing_ok=True)
-
-
-# --------------------------------------------------------------------------------------------- outputs
-
-def _voxel_counts(smap) -> dict[str, int]:
-    """Observed voxels (those with class evidence) per most likely material."""
-    keys, buf = smap.active_blocks()
-    counts = np.zeros(smap.k, dtype=np.int64)
-    per = smap.voxels_per_block
-    for s in range(0, len(buf), 1024):
-        flat = (buf[s:s + 1024, None] * per + np.arange(per)).ravel()
-        beta = smap.read_attribute("beta", flat)
-        seen = beta.any(axis=1)
-        counts += np.bincount(beta[seen].argmax(axis=1), minlength=smap.k)
-    return {name: int(c) for name, c in zip(smap.library.names, counts) if c}
-
-
-def _vertex_counts(mesh, library) -> dict[str, int]:
-    c = np.bincount(mesh.properties["label"].astype(np.int64), minlength=256)
-    out = {name: int(n) for name, n in zip(library.names, c) if n}
-    if c[UNKNOWN_LABEL]:
-        out["unobserved"] = int(c[UNKNOWN_LABEL])
-    return out
-
-
-def _legend(mesh, library, min_share: float = 0.005) -> list[tuple[str, tuple[int, int, int]]]:
-    """Legend entries of the materials that label at least ``min_share`` of the vertices."""
-    counts = np.bincount(mesh.properties["label"].astype(np.int64), minlength=256)[:library.k]
-    present = np.flatnonzero(counts >= min_share * max(counts.sum(), 1))
-    return [(library.names[i], tuple(int(x) for x in library.colors()[i])) for i in present]
-
-
-def _panel(mesh, library, title: str, color: str = "class", markers=None):
-    from fusion.mesh import ramp
-    from fusion.render import Panel
-
-    if color == "class":
-        return Panel(mesh.vertices, mesh.triangles, mesh.colors, title, _legend(mesh, library), markers)
-    if color == "friction":
-        stops = (0.2, 0.4, 0.6, 0.8)
-        return Panel(mesh.vertices, mesh.triangles, ramp(mesh.properties["friction_mean"], 0.0, 1.0), title,
-                     [(f"mu {v:.1f}", tuple(int(c) for c in ramp(np.array([v]), 0.0, 1.0)[0])) for v in stops],
-                     markers)
-    return Panel(mesh.vertices, mesh.triangles, mesh.colors, title, [], markers)
-
-
-def _write_trajectory(path: Path, mapper) -> None:
-    from scenes.formats.files import atomic_write
-    from scenes.formats.canonical import pose_line
-
-    stamps = mapper.seq.timestamps
-    lines = "".join(pose_line(f"{float(stamps[i]):.6f}", mapper.trajectory[i]) for i in sorted(mapper.trajectory))
-    header = "# estimated camera-to-world trajectory (TUM format: timestamp tx ty tz qx qy qz qw)\n"
-    atomic_write(path, lambda f: f.write((header + lines).encode("ascii")))
-
-
-def apply_probes(smap, probes: list[dict], seq=None, tracked: dict[int, np.ndarray] | None = None) -> list[dict]:
-    """Apply parsed probes (scenes.formats.probes) to the map; returns one report per probe. A pixel probe
-    takes its frame's pose from ``tracked`` (frame -> pose, for a sequence mapped by tracking) or ``seq``."""
-    out = []
-    for j, p in enumerate(probes):
-        samples = np.atleast_1d(np.asarray(p["friction"], dtype=np.float64))
-        radius = p.get("radius")
-        if "point" in p:
-            r = smap.probe_point(np.array(p["point"]), samples, radius)
-        elif "ray" in p:
-            r = smap.probe_ray(np.array(p["ray"][:3]), np.array(p["ray"][3:]), samples, radius)
-        else:
-            if seq is None:
-                raise InputError(f"probe {j}: a pixel probe needs the sequence (--seq) for the frame's pose")
-            pose = _frame_pose(seq, tracked, p["frame"], j)
-            r = smap.probe_pixel(pose, seq.intrinsics, *p["pixel"], samples, radius)
-        out.append(_probe_report(smap.library, r, j))
-    return out
-
-
-def _frame_pose(seq, tracked: dict[int, np.ndarray] | None, frame: int, j: int) -> np.ndarray:
-    """The camera pose of a pixel probe's frame, in the map's coordinates."""
-    if tracked is not None:
-        if frame not in tracked:
-            raise InputError(f"probe {j}: frame {frame} was skipped, so tracking gave it no pose; probe a frame "
-                             "that was used, or a point or ray")
-        return tracked[frame]
-    pose = seq.poses[frame]
-    if not np.isfinite(pose).all():
-        raise InputError(f"probe {j}: the sequence has no camera poses to place a pixel in the map; give pixel "
-                         "probes to process --probes (it uses the tracked poses) or probe a point or ray")
-    return pose
-
-
-def _probe_report(library, r, j: int = 0) -> dict:
-    names = library.names
-    rep = {"probe": j, "hit": r.hit, "samples": len(r.samples)}
-    if not r.hit:
-        rep["reason"] = r.reason
-        return rep
-    rep.update(point=[round(float(x), 4) for x in r.point], voxels=int(len(r.voxels)),
-               before={"label": names[r.label_before], "probability": round(float(r.probs_before.max()), 4)},
-               after={"label": names[r.label_after], "probability": round(float(r.probs_after.max()), 4)})
-    return rep
-
-
-def write_outputs(out: Path, smap, mapper, extra: dict, probes_report: list[dict], render: bool = True) -> dict:
-    """mesh.ply, mesh_friction.ply, map.npz, render.png, trajectory.txt (if tracked), then summary.json."""
-    from fusion import save_map, write_ply
-    from scenes.formats.files import atomic_write
-    from fusion.evaluation import label_accuracy
-    from fusion.mesh import recolor
-    from fusion.render import render_panels
-
-    t0 = time.perf_counter()
-    mesh = smap.extract_mesh("class")
-    write_ply(out / "mesh.ply", mesh)
-    mesh_f = recolor(mesh, "friction", smap.library.colors())
-    write_ply(out / "mesh_friction.ply", mesh_f)
-    save_map(smap, out / "map.npz")
-    if render and len(mesh.triangles):
-        render_panels([_panel(mesh, smap.library, "material (class)"),
-                       _panel(mesh_f, smap.library, "friction mean", "friction"),
-                       _panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
-                      out / "render.png")
-    if mapper.tracked:
-        _write_trajectory(out / "trajectory.txt", mapper)
-    accuracy = None
-    if len(mapper.truth):
-        truth, _ = mapper.truth.vertex_truth(mesh.vertices, 3 * smap.settings.voxel_size)
-        accuracy = label_accuracy(mesh.properties["label"], truth)
-    n = len(mapper.seq.frames)
-    secs = dict(mapper.seconds, export=time.perf_counter() - t0)
-    summary = {
-        "materials": smap.library.names,
-        "frames": {"total": n, "used": len(mapper.used), "skipped": mapper.skipped},
-        "voxels": {"allocated": smap.block_count() * smap.voxels_per_block, "by_material": _voxel_counts(smap)},
-        "vertices": {"total": int(len(mesh.vertices)), "by_material": _vertex_counts(mesh, smap.library)},
-        "label_accuracy": accuracy,
-        "tracked": mapper.tracked,
-        "probes": probes_report,
-        "timings_s": {k: round(v, 3) for k, v in secs.items()},
-        "fps": round(len(mapper.used) / max(sum(mapper.seconds.values()), 1e-9), 2),
-        **extra,
-    }
-    atomic_write(out / "summary.json", lambda f: f.write((json.dumps(summary, indent=1) + "\n").encode()))
-    return summary
-
-
-def _replace_folder(tmp: Path, out: Path) -> None:
-    """Move a completely written folder ``tmp`` to ``out``, replacing an older ``out`` only at the end."""
-    import shutil
-
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def _out_folder(path: str) -> Path:
@@ -455,56 +81,72 @@ def _out_folder(path: str) -> Path:
     return out
 
 
+def _replace_folder(tmp: Path, out: Path) -> None:
+    """Move a completely written folder ``tmp`` to ``out``, replacing an older ``out`` only at the end."""
+    old = None
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _segmenter(a: argparse.Namespace, library):
+    """The --segmenter choice as ``map_sequence`` takes it: a name, or a Segmenter of the user's models."""
+    if bool(a.fastsam) != bool(a.segformer):
+        raise InputError("--fastsam and --segformer go together (both ONNX model files)")
+    if a.fastsam and a.segmenter != "onnx":
+        raise InputError("--fastsam and --segformer are models for --segmenter onnx")
+    if not a.fastsam:
+        return a.segmenter
+    from segmentation import Segmenter
+
+    return Segmenter(a.fastsam, a.segformer, library=library, threads=a.threads)
+
+
 # -------------------------------------------------------------------------------------------- commands
 
 def cmd_process(a: argparse.Namespace) -> int:
-    from fusion import SemanticMap
-    from scenes.formats.probes import parse_probes
+    from fusion.checkpoint import clear_checkpoint, resume_frame
+    from fusion.outputs import write_outputs
+    from fusion.pipeline import map_sequence
+    from inference.library import default_library, load_library
+    from scenes import has_poses
     from scenes.formats.files import read_json
+    from scenes.formats.probes import parse_probes
 
-    library = _library(a.library)
+    library = load_library(a.library) if a.library else default_library()
     seq, fmt, report = _read_sequence(a.seq, a.format, a.intrinsics)
     intr = seq.intrinsics
     probes = parse_probes(read_json(Path(a.probes)), a.probes, len(seq.frames), intr.width, intr.height) \
         if a.probes else []
     out = _out_folder(a.out)
-    model = None
-    if a.segmenter == "onnx":
-        from segmentation import Segmenter
-
-        if bool(a.fastsam) != bool(a.segformer):
-            raise InputError("--fastsam and --segformer go together (both ONNX model files)")
-        model = Segmenter(a.fastsam, a.segformer, library=library, threads=a.threads) if a.fastsam \
-            else Segmenter.from_default(library, threads=a.threads)
-    smap = SemanticMap(library, a.preset, voxel_size=a.voxel_size, depth_max=a.depth_max, device=a.device,
-                       block_count=_block_count(seq, a.voxel_size, a.depth_max))
-    mapper = Mapper(seq, smap, a.segmenter, model)
+    segmenter = _segmenter(a, library)
     print(f"{a.seq}: {fmt} sequence, {len(seq.frames)} frames {intr.width}x{intr.height}"
-          + (", no poses: tracking the camera frame to model" if mapper.tracked else ""))
+          + ("" if has_poses(seq) else ", no poses: tracking the camera frame to model"))
     for note in report.notes:
         print(f"  note: {note}")
     if a.resume:
-        mapper.load_checkpoint(out)
-        print(f"resuming at frame {mapper.next_frame} from {out / 'checkpoint.json'}")
+        print(f"resuming at frame {resume_frame(out)} from {out / 'checkpoint.json'}")
+    source = {"path": str(a.seq), "format": fmt,
+              "reader_skipped": [{"item": s.item, "reason": s.reason} for s in report.skipped],
+              "notes": list(report.notes)}
     created = not out.exists()
     try:
-        progress = Progress(len(seq.frames) - mapper.next_frame, "fusing", always=a.progress)
-        mapper.run(progress, out, a.checkpoint_every)
-        progress.close()
-        probes_report = apply_probes(mapper.smap, probes, seq, mapper.trajectory if mapper.tracked else None)
+        run = map_sequence(seq, segmenter=segmenter, library=library, preset=a.preset, device=a.device,
+                           voxel_size=a.voxel_size, depth_max=a.depth_max, threads=a.threads,
+                           progress=Progress("fusing", always=a.progress), checkpoint=out,
+                           checkpoint_every=a.checkpoint_every, resume=a.resume, source=source)
+        for spec in probes:
+            run.probe(spec)
         out.mkdir(exist_ok=True)
     except InputError:
         if created and out.exists():
-            import shutil
-
             shutil.rmtree(out)
         raise
-    extra = {"sequence": {"path": str(a.seq), "format": fmt,
-                          "reader_skipped": [{"item": s.item, "reason": s.reason} for s in report.skipped],
-                          "notes": list(report.notes)},
-             "segmenter": a.segmenter, "preset": mapper.smap.preset.name, "voxel_size": a.voxel_size}
-    summary = write_outputs(out, mapper.smap, mapper, extra, probes_report, render=not a.no_render)
-    _clear_checkpoint(out)
+    summary = write_outputs(run, out, render=not a.no_render)
+    clear_checkpoint(out)
     acc = summary["label_accuracy"]
     print(f"used {summary['frames']['used']}/{summary['frames']['total']} frames "
           f"({len(summary['frames']['skipped'])} skipped), {summary['vertices']['total']} vertices"
@@ -512,8 +154,9 @@ def cmd_process(a: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_cli_probe(a: argparse.Namespace, n_frames: int = 1 << 30, width: int = 1 << 30,
-                     height: int = 1 << 30) -> dict:
+def _cli_probe(a: argparse.Namespace, n_frames: int = 1 << 30, width: int = 1 << 30,
+               height: int = 1 << 30) -> dict:
+    """The probe the command line describes, checked as a probes.json entry."""
     from scenes.formats.probes import parse_probe
 
     entry: dict = {"friction": a.friction if len(a.friction) > 1 else a.friction[0]}
@@ -535,19 +178,25 @@ def _print_distribution(title: str, probs, names, top: int = 3) -> None:
 
 def cmd_probe(a: argparse.Namespace) -> int:
     from fusion import load_map, save_map
+    from fusion.pipeline import probe_report
+    from fusion.probe import apply_probe
 
     if a.pixel is not None and (a.frame is None or a.seq is None):
         raise InputError("--pixel needs --frame I and --seq SEQ (the camera pose and intrinsics of that frame)")
     smap = load_map(a.map)
-    seq = None
+    pose = intrinsics = None
     if a.pixel is not None:
-        seq, _, _ = _read_sequence(a.seq, "auto", None)
-        probe = _parse_cli_probe(a, len(seq.frames), seq.intrinsics.width, seq.intrinsics.height)
+        seq, _, _ = _read_sequence(a.seq)
+        probe = _cli_probe(a, len(seq.frames), seq.intrinsics.width, seq.intrinsics.height)
+        pose, intrinsics = seq.poses[a.frame], seq.intrinsics
+        if not np.isfinite(pose).all():
+            raise InputError(f"{a.seq}: the sequence has no camera poses to place a pixel in the map; give pixel "
+                             "probes to process --probes (it uses the tracked poses) or probe a point or ray")
     else:
-        probe = _parse_cli_probe(a)
+        probe = _cli_probe(a)
     if smap.block_count() == 0:
         raise InputError(f"{a.map}: the map is empty; there is no surface to probe")
-    rep = apply_probes(smap, [probe], seq)[0]
+    rep = probe_report(smap.library, apply_probe(smap, probe, pose, intrinsics))
     if not rep["hit"]:
         raise InputError(f"no surface: {rep['reason']} (the map is unchanged)")
     save_map(smap, a.map)
@@ -593,21 +242,17 @@ def cmd_export(a: argparse.Namespace) -> int:
 
 
 def cmd_scene(a: argparse.Namespace) -> int:
-    import shutil
-    import tempfile
-
     from scenes import make_scene, write_sequence
 
     seq = make_scene(a.name, noise=a.noise, frames=a.frames, width=a.width, height=a.height, seed=a.seed)
     out = _out_folder(a.out)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        progress = Progress(len(seq.frames), "rendering", always=a.progress)
+        progress = Progress("rendering", always=a.progress)
         frames = []
         for f in seq.frames:
             frames.append(f)
-            progress.update(1)
-        progress.close()
+            progress(len(frames), len(seq.frames))
         seq.frames = frames
         write_sequence(seq, tmp)
         _replace_folder(tmp, out)
@@ -621,6 +266,7 @@ def cmd_scene(a: argparse.Namespace) -> int:
 
 def cmd_view(a: argparse.Namespace) -> int:
     from fusion import load_map, read_ply
+    from fusion.render import mesh_panel, render_panels
 
     path = Path(a.file)
     if path.suffix == ".npz":
@@ -634,7 +280,7 @@ def cmd_view(a: argparse.Namespace) -> int:
         raise InputError(f"{path}: can show a .ply mesh or a .npz map")
     if not len(mesh.triangles):
         raise InputError(f"{path}: the mesh has no triangles")
-    panel = _panel(mesh, library, path.name, "class" if path.suffix == ".npz" else "rgb")
+    panel = mesh_panel(mesh, library, path.name, "class" if path.suffix == ".npz" else "rgb")
     if os.environ.get("DISPLAY") and not a.screenshot:
         from fusion.render import to_polydata
         import pyvista as pv
@@ -644,139 +290,19 @@ def cmd_view(a: argparse.Namespace) -> int:
         p.show()
         return 0
     shot = Path(a.screenshot or path.with_suffix(".png"))
-    from fusion.render import render_panels
-
     render_panels([panel], shot)
     print(f"no display: wrote {shot}" if not a.screenshot else f"wrote {shot}")
     return 0
 
 
-# ------------------------------------------------------------------------------------------------ demo
-
-DEMO_SCENES = ("cone", "board", "ice")
-DEMO_CONTACT_RADIUS = 0.05
-DEMO_CONTACT_SPACING = 0.04
-DEMO_DRAG_SAMPLES = 60
-"""One drag per contact: a contiguous held-out run of the true material (a 60-line block of the data)."""
-
-
-def _objects(mesh, truth_label, truth_inst, seq) -> list[dict]:
-    """Per ground-truth object: its vertices' indices, true material, and the map's label and confidence."""
-    out = []
-    for inst in seq.instances:
-        sel = np.flatnonzero(truth_inst == inst["id"])
-        if len(sel) < 20:
-            continue
-        labels = mesh.properties["label"][sel]
-        known = labels[labels != UNKNOWN_LABEL]
-        if not len(known):
-            continue
-        top = int(np.bincount(known).argmax())
-        out.append({"id": inst["id"], "name": inst["name"], "true": inst["true_material"],
-                    "looks_like": inst["looks_like"], "vertices": sel, "label": top,
-                    "share": float(np.mean(labels == top)),
-                    "confidence": float(mesh.properties["confidence"][sel][labels == top].mean())})
-    return out
-
-
-def _contact_points(points, spacing: float):
-    """One contact per ``spacing`` cell over an object's surface points (the point nearest each cell's mean)."""
-    cells = np.floor(points / spacing).astype(np.int64)
-    _, inv = np.unique(cells, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    mean = np.zeros((inv.max() + 1, 3))
-    np.add.at(mean, inv, points)
-    mean /= np.bincount(inv)[:, None]
-    d = np.linalg.norm(points - mean[inv], axis=1)
-    order = np.lexsort((d, inv))
-    first = order[np.r_[True, inv[order][1:] != inv[order][:-1]]]
-    return points[first]
-
-
-def _demo_scene(name: str, segmenter, library, out: Path, rng, progress_always: bool) -> dict:
-    from fusion import SemanticMap, save_map, write_ply
-    from fusion.evaluation import label_accuracy
-    from fusion.mesh import recolor
-    from fusion.render import render_panels
-    from scenes import make_scene
-    from scenes.synthetic.groundtruth import friction_truth
-
-    seq = make_scene(name, noise=True)
-    smap = SemanticMap(library, "default", voxel_size=0.01, depth_max=3.5)
-    mapper = Mapper(seq, smap, "onnx", segmenter)
-    progress = Progress(len(seq.frames), f"{name:6s}", always=progress_always)
-    mapper.run(progress)
-    progress.close()
-    before = smap.extract_mesh("class")
-    truth_label, truth_inst = mapper.truth.vertex_truth(before.vertices, 3 * smap.settings.voxel_size)
-    objs = _objects(before, truth_label, truth_inst, seq)
-    write_ply(out / f"{name}_vision.ply", before)
-    contacts_all, rows = [], []
-    for o in objs:
-        o["probes"], o["samples"] = 0, 0
-        if library.names[o["label"]] == o["true"]:
-            continue
-        contacts = _contact_points(before.vertices[o["vertices"]].astype(np.float64), DEMO_CONTACT_SPACING)
-        material = library.materials[library.index(o["true"])]
-        for c in contacts:
-            samples = friction_truth(material, rng, DEMO_DRAG_SAMPLES)[1]
-            r = smap.probe_point(c, samples, DEMO_CONTACT_RADIUS)
-            if r.hit:
-                o["probes"] += 1
-                o["samples"] += len(samples)
-                contacts_all.append(r.point)
-    after = smap.extract_mesh("class")
-    truth_after, inst_after = mapper.truth.vertex_truth(after.vertices, 3 * smap.settings.voxel_size)
-    objs_after = {o["id"]: o for o in _objects(after, truth_after, inst_after, seq)}
-    for o in objs:
-        a = objs_after.get(o["id"])
-        rows.append({"scene": name, "object": o["name"], "true": o["true"],
-                     "vision": library.names[o["label"]], "vision_p": o["confidence"],
-                     "after": library.names[a["label"]] if a else "-", "after_p": a["confidence"] if a else 0.0,
-                     "probes": o["probes"], "samples": o["samples"], "camouflaged": o["true"] != o["looks_like"]})
-    write_ply(out / f"{name}_corrected.ply", after)
-    save_map(smap, out / f"{name}_map.npz")
-    markers = np.array(contacts_all) if contacts_all else None
-    render_panels([_panel(recolor(before, "rgb", library.colors()), library, f"{name}: colour", "rgb"),
-                   _panel(before, library, f"{name}: vision only"),
-                   _panel(after, library, f"{name}: after {len(contacts_all)} touch probes", markers=markers)],
-                  out / f"{name}.png")
-    return {"rows": rows, "accuracy_before": label_accuracy(before.properties["label"], truth_label),
-            "accuracy_after": label_accuracy(after.properties["label"], truth_after),
-            "frames": len(mapper.used)}
-
-
 def cmd_demo(a: argparse.Namespace) -> int:
-    from scenes.formats.files import atomic_write
-    from inference.library import default_library
-    from segmentation import Segmenter
+    from fusion.demo import demo_table, run_demo
 
     out = _out_folder(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    library = default_library()
-    segmenter = Segmenter.from_default(library, threads=a.threads)
-    rng = np.random.default_rng(a.seed)
-    t0 = time.perf_counter()
-    results = {name: _demo_scene(name, segmenter, library, out, rng, a.progress) for name in a.scenes}
+    res = run_demo(out, tuple(a.scenes), a.seed, a.threads,
+                   progress=lambda name: Progress(f"{name:6s}", always=a.progress))
     print()
-    head = f"{'scene':6s} {'object':18s} {'true':12s} {'vision (p)':22s} {'after probes (p)':22s} probes"
-    print(head)
-    print("-" * len(head))
-    for name, res in results.items():
-        for r in res["rows"]:
-            mark = " <- camouflaged" if r["camouflaged"] else ""
-            probes = f"{r['probes']} x {r['samples'] // max(r['probes'], 1)} samples" if r["probes"] else "-"
-            print(f"{name:6s} {r['object'][:18]:18s} {r['true']:12s} {r['vision']:>12s} ({r['vision_p']:.2f})"
-                  f"        {r['after']:>12s} ({r['after_p']:.2f})        {probes}{mark}")
-    print()
-    for name, res in results.items():
-        print(f"{name:6s} mesh label accuracy: vision only {res['accuracy_before']:.1%}, "
-              f"after probes {res['accuracy_after']:.1%}")
-    camo = [r for res in results.values() for r in res["rows"] if r["camouflaged"]]
-    fixed = sum(r["after"] == r["true"] for r in camo)
-    print(f"\ncamouflaged objects corrected: {fixed}/{len(camo)}; {time.perf_counter() - t0:.0f} s; "
-          f"meshes and pictures in {out}/")
-    atomic_write(out / "demo.json", lambda f: f.write((json.dumps(results, indent=1) + "\n").encode()))
+    print("\n".join(demo_table(res["scenes"])) + f"; {res['seconds']:.0f} s; meshes and pictures in {out}/")
     return 0
 
 
@@ -812,6 +338,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from fusion.demo import DEMO_SCENES
+    from fusion.pipeline import CHECKPOINT_EVERY, SEGMENTERS
     from inference.presets import PRESETS
 
     ap = _Parser(prog="app.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -844,11 +372,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--format", default="auto", choices=["auto", "canonical", "tum", "redwood", "scannet"],
                    help="sequence layout (default: detect)")
-    p.add_argument("--segmenter", default="onnx", choices=["onnx", "labels", "none"],
+    p.add_argument("--segmenter", default="onnx", choices=SEGMENTERS,
                    help="class evidence: the bundled ONNX pipeline, the sequence's labels/ images, or none "
                         "(default onnx)")
-    p.add_argument("--voxel-size", type=_positive(float), default=0.01, help="voxel edge in metres (default 0.01)")
-    p.add_argument("--depth-max", type=_positive(float), default=5.0, help="ignore depth beyond this (m, default 5)")
+    p.add_argument("--voxel-size", type=_positive(float), default=DEFAULTS.voxel_size,
+                   help=f"voxel edge in metres (default {DEFAULTS.voxel_size:g})")
+    p.add_argument("--depth-max", type=_positive(float), default=DEFAULTS.depth_max,
+                   help=f"ignore depth beyond this, in metres (default {DEFAULTS.depth_max:g})")
     p.add_argument("--probes", help="probes.json to apply after fusion (see README: probes)")
     p.add_argument("--intrinsics", help="camera intrinsics JSON (width, height, fx, fy, cx, cy) for TUM, Redwood "
                                         "or ScanNet folders")
@@ -861,8 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                      "default: the bundled models)")
     p.add_argument("--segformer", metavar="ONNX", help="a SegFormer ONNX export whose class names map to the "
                                                        "library (see README: segmentation)")
-    p.add_argument("--checkpoint-every", type=int, default=25, metavar="N",
-                   help="write a checkpoint into --out every N frames (0: never; default 25)")
+    p.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="N",
+                   help=f"write a checkpoint into --out every N frames (0: never; default {CHECKPOINT_EVERY})")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--no-render", action="store_true", help="skip render.png")
     progress_flag(p)
@@ -883,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     probe_location(p)
     p.add_argument("--frame", type=int, help="frame index for --pixel")
     p.add_argument("--seq", help="sequence folder for --pixel")
-    p.add_argument("--radius", type=_finite, help="contact radius in metres (default: the map's)")
+    p.add_argument("--radius", type=_finite,
+                   help=f"contact radius in metres (default: the map's, {DEFAULTS.contact_radius:g} unless set)")
 
     p = add("query", "print class probabilities and friction at a point, as JSON", cmd_query)
     p.add_argument("map", help="map.npz")

@@ -11,9 +11,9 @@ A voxel's integer coordinates ``v`` put it at ``v * voxel_size`` in the world (O
 (``initial_beta`` is positive, vision evidence is non-negative, ``bmm_update`` keeps beta positive, and
 storage floors it at ``BETA_FLOOR``).
 
-The grid grows by itself (Open3D rehashes to a larger capacity, about double, when a frame needs more
-blocks), so ``block_count`` is only the initial capacity; attribute arrays are fetched afresh for every
-operation because growth replaces them. On the CPU they are read and written through numpy views of
+The grid grows by itself before a frame needs more blocks (``SemanticMap.make_room``), so ``block_count``
+is only the initial capacity; attribute arrays are fetched afresh for every operation because growth
+replaces them. On the CPU they are read and written through numpy views of
 Open3D's buffers; elsewhere through Open3D tensor indexing on the grid's device.
 """
 from __future__ import annotations
@@ -35,6 +35,9 @@ from fusion.ng_store import NG_NAMES, DenseNormalGamma, NormalGammaStore, Sparse
 from fusion.settings import MapSettings
 
 DEFAULT_BLOCK_COUNT = 1024
+FIRST_FRAME_ROOM = 8
+"""An empty map makes room for this many times the blocks of its first frame (a room-sized recording at 1 cm
+touches 4-5 times its first frame's blocks)."""
 BETA_FLOOR = float(np.finfo(np.float32).tiny)
 """Smallest stored Dirichlet parameter (float32's smallest normal number)."""
 
@@ -66,29 +69,23 @@ class SemanticMap:
     ``library`` fixes the classes (k = len(library)); ``preset`` (a name or a ``Preset``) the priors: fresh
     voxels start at ``preset.initial_beta(k)``, unprobed voxels have ``preset.normal_gamma_prior(library)``,
     and each frame adds evidence with ``preset.frame_weight`` up to ``preset.concentration_cap``.
-    Length settings default from ``voxel_size``: ``sdf_trunc`` 4 voxels, ``contact_radius`` 2 voxels; see
-    ``MapSettings`` for each. ``block_count`` is the initial number of blocks (the grid grows as needed).
+    ``settings`` (default ``MapSettings()``, which documents each field and its default) with any field
+    overridden by keyword, e.g. ``SemanticMap(library, voxel_size=0.02, depth_max=4.0)``.
+
+    ``block_count`` is the initial capacity in blocks; the map grows by itself (see ``make_room``), so it
+    only saves the growth steps when the extent is known (``fusion.sizing``).
     """
 
-    def __init__(self, library: MaterialLibrary, preset: str | Preset = "default", *,
-                 voxel_size: float = 0.01, block_resolution: int = 8, sdf_trunc: float | None = None,
-                 semantic_band: float = 0.0, depth_max: float = 3.0, weight_threshold: float = 1.0,
-                 pixel_stride: int = 0, contact_radius: float | None = None, ng_layout: str = "sparse",
-                 block_count: int = DEFAULT_BLOCK_COUNT, device: str = "CPU:0"):
+    def __init__(self, library: MaterialLibrary, preset: str | Preset = "default",
+                 settings: MapSettings | None = None, *, block_count: int = DEFAULT_BLOCK_COUNT,
+                 device: str = "CPU:0", **overrides: Any):
         if not isinstance(library, MaterialLibrary):
             raise InputError("library must be a MaterialLibrary (see inference.library)")
         self.library = library
         self.preset = get_preset(preset) if isinstance(preset, str) else preset
         if not isinstance(self.preset, Preset):
             raise InputError(f"preset must be a preset name or a Preset, got {preset!r}")
-        if isinstance(voxel_size, bool) or not isinstance(voxel_size, (int, float)) or not voxel_size > 0:
-            raise InputError(f"voxel_size must be a number > 0, got {voxel_size!r}")
-        self.settings = MapSettings(
-            voxel_size=float(voxel_size), block_resolution=block_resolution,
-            sdf_trunc=4.0 * voxel_size if sdf_trunc is None else sdf_trunc, semantic_band=semantic_band,
-            depth_max=depth_max, weight_threshold=weight_threshold, pixel_stride=pixel_stride,
-            contact_radius=2.0 * voxel_size if contact_radius is None else contact_radius,
-            ng_layout=ng_layout)
+        self.settings = MapSettings.with_overrides(settings, overrides)
         if isinstance(block_count, bool) or not isinstance(block_count, int) or block_count < 1:
             raise InputError(f"block_count must be a positive integer, got {block_count!r}")
         self.device = _device(device)
@@ -100,9 +97,7 @@ class SemanticMap:
         dense = self.settings.ng_layout == "dense"
         self.channels = attribute_channels(self.k, self.settings.ng_layout)
         """Grid attribute name -> channels."""
-        self.grid = o3d.t.geometry.VoxelBlockGrid(
-            tuple(self.channels), (o3c.float32,) * len(self.channels), tuple(self.channels.values()),
-            self.settings.voxel_size, self.settings.block_resolution, block_count, self.device)
+        self.grid = self._new_grid(block_count)
         self.ng: NormalGammaStore = (DenseNormalGamma(self, self.ng_prior) if dense
                                      else SparseNormalGamma(self.k, self.ng_prior, self.device))
         self.frames_integrated = 0
@@ -206,6 +201,46 @@ class SemanticMap:
                 "normal_gamma_table": self.ng.nbytes(),
                 "allocated_voxels": self.block_count() * self.voxels_per_block,
                 "capacity_voxels": self.capacity() * self.voxels_per_block}
+
+    # -- growth ---------------------------------------------------------------------------------------------
+
+    def make_room(self, new_blocks: int) -> None:
+        """Make sure ``new_blocks`` more blocks fit before a frame allocates them. An empty map sizes itself
+        to ``FIRST_FRAME_ROOM`` times its first frame's blocks (the fixed initial capacity says nothing of a
+        recording's extent); later the capacity doubles, by ``reserve``, so Open3D never rehashes mid-frame."""
+        need = self.block_count() + int(new_blocks)
+        if need <= self.capacity():
+            return
+        first = FIRST_FRAME_ROOM * int(new_blocks) if self.block_count() == 0 else 0
+        self.reserve(max(need, 2 * self.capacity(), first))
+
+    def reserve(self, blocks: int) -> None:
+        """Grow the capacity to at least ``blocks``, keeping every block and attribute. On the CPU the grid is
+        rebuilt and its block rows copied with numpy: Open3D 0.20's CPU rehash took 3.2-3.6 s to double a
+        room map from 11k to 22k blocks, the copy 1.3-2.2 s (mostly the new memory's first touch)."""
+        blocks = int(blocks)
+        if blocks <= self.capacity():
+            return
+        if not self.on_cpu:
+            self.grid.hashmap().reserve(blocks)
+            return
+        old = self.grid
+        hm = old.hashmap()
+        buf = hm.active_buf_indices().to(o3c.int64)
+        keys = hm.key_tensor()[buf]
+        grid = self._new_grid(blocks)
+        new_buf, _ = grid.hashmap().activate(keys)
+        src, dst = buf.numpy(), new_buf.numpy().astype(np.int64)
+        for name in self.channels:
+            a, b = old.attribute(name).numpy(), grid.attribute(name).numpy()
+            b.reshape(len(b), -1)[dst] = a.reshape(len(a), -1)[src]
+        self.grid = grid
+
+    def _new_grid(self, blocks: int) -> o3d.t.geometry.VoxelBlockGrid:
+        s = self.settings
+        return o3d.t.geometry.VoxelBlockGrid(
+            tuple(self.channels), (o3c.float32,) * len(self.channels), tuple(self.channels.values()),
+            s.voxel_size, s.block_resolution, int(blocks), self.device)
 
     # -- operations (each lives in its own module) ----------------------------------------------------------
 

@@ -83,6 +83,7 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
     c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.divide(color, np.float32(255), dtype=np.float32)).to(dev))
     blocks = smap.grid.compute_unique_block_coordinates(d_img, intr, extr, 1.0, s.depth_max,
                                                         s.trunc_voxel_multiplier)
+    smap.make_room(len(blocks))
     smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
     smap.last_block_coords = blocks
     # Looked up now, while Open3D's worker threads are awake: the same find costs ten times more later.

@@ -9,7 +9,8 @@ contact set below replaces them). A point is moved onto the surface along the TS
 
 The contact voxels are the observed voxels (weight > 0) within ``contact_radius`` of the hit point and
 within the semantic band plus one voxel of the surface (|sdf| <= semantic_band + voxel_size), the voxels the
-vision update writes to. Each is updated with ``inference.bmm.bmm_update_sequence`` for all friction samples
+vision update writes to (or, where there are none, the observed corners of the voxel cell the hit point
+lies in). Each is updated with ``inference.bmm.bmm_update_sequence`` for all friction samples
 (eq. 7-13 as corrected in the README): its Dirichlet in the grid, its Normal-Gamma in the map's layout.
 
 A ray that meets no surface, a point farther than the contact radius from every observed surface, and any
@@ -221,19 +222,26 @@ def _ray_blocks(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, 
 
 def contact_voxels(smap: "SemanticMap", point: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray,
                                                                                     np.ndarray]:
-    """(voxels (m, 3), flat indices (m,), distances (m,)) of the contact voxels around ``point``."""
+    """(voxels (m, 3), flat indices (m,), distances (m,)) of the contact voxels around ``point``: the
+    observed voxels within ``radius`` and the semantic band plus one voxel of the surface; where there are
+    none (a contact smaller than the voxels, or a grazing surface whose projective distances exceed the
+    band), the observed corners of the voxel cell the point lies in, those that define the surface there."""
     s = smap.settings
-    r = int(np.ceil(radius / s.voxel_size))
+    r = int(np.ceil(max(radius, s.voxel_size) / s.voxel_size))
     span = np.arange(-r, r + 1)
     offsets = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
     voxels = np.round(point / s.voxel_size).astype(np.int64) + offsets
     dist = np.linalg.norm(voxels * s.voxel_size - point, axis=1)
+    cell = np.floor(point / s.voxel_size).astype(np.int64)
+    corner = np.all((voxels >= cell) & (voxels <= cell + 1), axis=1)
     flat = smap.flat_indices(voxels)
-    keep = (dist <= radius) & (flat >= 0)
-    voxels, flat, dist = voxels[keep], flat[keep], dist[keep]
+    keep = ((dist <= radius) | corner) & (flat >= 0)
+    voxels, flat, dist, corner = voxels[keep], flat[keep], dist[keep], corner[keep]
     weight = smap.read_attribute("weight", flat)[:, 0]
     sdf = smap.read_attribute("tsdf", flat)[:, 0] * s.sdf_trunc
-    keep = (weight > 0) & (np.abs(sdf) <= s.semantic_band + s.voxel_size)
+    keep = (weight > 0) & (dist <= radius) & (np.abs(sdf) <= s.semantic_band + s.voxel_size)
+    if not keep.any():
+        keep = (weight > 0) & corner
     return voxels[keep], flat[keep], dist[keep]
 
 
@@ -256,3 +264,20 @@ def _touch(smap: "SemanticMap", point: np.ndarray, samples: np.ndarray, radius: 
     smap.ng.write(flat, voxels, tuple(new_ng))
     after = w @ class_probabilities(new_beta)
     return ProbeResult(True, "", point, normal, distance, samples, voxels, w, before, after)
+
+
+def apply_probe(smap: "SemanticMap", spec: dict, pose: np.ndarray | None = None,
+                intrinsics: Any = None) -> ProbeResult:
+    """Apply one probe given as in ``probes.json`` (parsed by ``scenes.formats.probes``): ``point``, ``ray``,
+    or ``pixel`` of a camera at ``pose`` with ``intrinsics``; ``friction`` a value or samples in the order
+    measured, and optionally ``radius``."""
+    samples = np.atleast_1d(np.asarray(spec["friction"], dtype=np.float64))
+    radius = spec.get("radius")
+    if "point" in spec:
+        return probe_point(smap, np.asarray(spec["point"], dtype=np.float64), samples, radius)
+    if "ray" in spec:
+        ray = np.asarray(spec["ray"], dtype=np.float64)
+        return probe_ray(smap, ray[:3], ray[3:], samples, radius)
+    if pose is None or intrinsics is None:
+        raise InputError("a pixel probe needs the pose and intrinsics of its frame")
+    return probe_pixel(smap, pose, intrinsics, *spec["pixel"], samples, radius)

@@ -8,8 +8,16 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from fusion.mesh import SemanticMesh
+    from inference.library import MaterialLibrary
+
+FRICTION_STOPS = (0.2, 0.4, 0.6, 0.8)
+"""Friction values the friction panel's legend shows."""
 
 
 @dataclass
@@ -23,6 +31,29 @@ class Panel:
     legend: list[tuple[str, tuple[int, int, int]]] = field(default_factory=list)
     markers: np.ndarray | None = None
     """Optional (P, 3) points drawn as spheres (e.g. probe contacts)."""
+
+
+def legend(mesh: "SemanticMesh", library: "MaterialLibrary",
+           min_share: float = 0.005) -> list[tuple[str, tuple[int, int, int]]]:
+    """Legend entries of the materials that label at least ``min_share`` of the vertices."""
+    counts = np.bincount(mesh.properties["label"].astype(np.int64), minlength=256)[:library.k]
+    present = np.flatnonzero(counts >= min_share * max(counts.sum(), 1))
+    return [(library.names[i], tuple(int(x) for x in library.colors()[i])) for i in present]
+
+
+def mesh_panel(mesh: "SemanticMesh", library: "MaterialLibrary", title: str, color: str = "class",
+               markers: np.ndarray | None = None) -> Panel:
+    """A panel of a mesh as coloured (``color``: how its colours were made, class, friction or rgb), with the
+    legend that explains them: the materials present, or friction values on the friction ramp."""
+    from fusion.mesh import ramp
+
+    if color == "class":
+        return Panel(mesh.vertices, mesh.triangles, mesh.colors, title, legend(mesh, library), markers)
+    if color == "friction":
+        stops = [(f"mu {v:.1f}", tuple(int(c) for c in ramp(np.array([v]), 0.0, 1.0)[0])) for v in FRICTION_STOPS]
+        return Panel(mesh.vertices, mesh.triangles, ramp(mesh.properties["friction_mean"], 0.0, 1.0), title,
+                     stops, markers)
+    return Panel(mesh.vertices, mesh.triangles, mesh.colors, title, [], markers)
 
 
 def _pyvista():

@@ -8,11 +8,19 @@ gives a capacity that rarely needs to grow.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
+from fusion.grid import DEFAULT_BLOCK_COUNT
+from fusion.settings import MapSettings
+
 MARGIN = 1.3
 """Headroom over the estimate for the frames that were not sampled."""
+SAMPLES = 12
+"""Frames sampled (evenly over the recording) to estimate its extent."""
+TRACKED_ROOM = 4
+"""A recording without poses is sized from its first frame (the only pose known), times this."""
 
 
 def estimate_block_count(views: Iterable[tuple[np.ndarray, np.ndarray]], K: np.ndarray, voxel_size: float,
@@ -35,3 +43,23 @@ def estimate_block_count(views: Iterable[tuple[np.ndarray, np.ndarray]], K: np.n
     offsets = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
     dilated = np.unique((base[:, None, :] + offsets[None]).reshape(-1, 3), axis=0)
     return max(int(len(dilated) * MARGIN), 1)
+
+
+def presize(seq: Any, settings: MapSettings, tracked: bool) -> int:
+    """Initial block capacity for mapping ``seq`` (a ``scenes.Sequence``): from ``SAMPLES`` frames spread over
+    it when its poses are known, else from its first frame times ``TRACKED_ROOM``; frames that cannot be
+    decoded are left out."""
+    from scenes import FrameError
+
+    n = len(seq.frames)
+    picks = np.array([0]) if tracked else np.linspace(0, n - 1, min(SAMPLES, n)).astype(int)
+    views = []
+    for i in picks:
+        try:
+            f = seq.frames[int(i)]
+        except FrameError:
+            continue
+        views.append((f.depth, np.eye(4) if tracked else f.pose))
+    estimate = estimate_block_count(views, seq.intrinsics.matrix(), settings.voxel_size,
+                                    settings.block_resolution, settings.depth_max)
+    return max(estimate * (TRACKED_ROOM if tracked else 1), DEFAULT_BLOCK_COUNT)

@@ -14,7 +14,7 @@ import open3d as o3d
 import open3d.core as o3c
 import pytest
 
-from fusion import SemanticMap, load_map, read_ply, save_map, write_ply
+from fusion import MapSettings, SemanticMap, load_map, read_ply, save_map, write_ply
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import recolor
 from inference.bmm import bmm_update_sequence
@@ -25,6 +25,7 @@ from inference.library import default_library
 from scenes import make_scene
 
 LIB = default_library()
+DEPTH_MAX = MapSettings().depth_max
 VOXEL = 0.01
 W, H = 320, 240
 N_FRAMES = 12
@@ -118,8 +119,8 @@ def test_geometry_equals_plain_open3d_integration():
         ext = o3c.Tensor(np.linalg.inv(f.pose))
         depth = o3d.t.geometry.Image(o3c.Tensor(f.depth))
         color = o3d.t.geometry.Image(o3c.Tensor(f.color.astype(np.float32) / 255))
-        blocks = plain.compute_unique_block_coordinates(depth, K, ext, 1.0, 3.0, 4.0)
-        plain.integrate(blocks, depth, color, K, ext, 1.0, 3.0, 4.0)
+        blocks = plain.compute_unique_block_coordinates(depth, K, ext, 1.0, DEPTH_MAX, 4.0)
+        plain.integrate(blocks, depth, color, K, ext, 1.0, DEPTH_MAX, 4.0)
     ref = plain.extract_triangle_mesh(1.0)
     ours = canonical(noisy_map().extract_mesh("rgb"))
     order = np.lexsort(ref.vertex.positions.numpy().T[::-1])

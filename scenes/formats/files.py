@@ -3,6 +3,7 @@ rename), PNG headers, text and JSON reading, and image decoding, whose failures 
 that can be skipped)."""
 from __future__ import annotations
 
+import glob
 import json
 import os
 import struct
@@ -25,19 +26,53 @@ class FrameError(InputError):
     """A frame's image cannot be decoded. Raised when the frame is loaded, so the caller can skip it."""
 
 
+def _temporary_name(target: Path) -> str:
+    """Prefix of the temporary files written for ``target``: ``.NAME.PID.`` (then mkstemp's part, ``.tmp``)."""
+    return f".{target.name}.{os.getpid()}."
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: Path, pattern: str = "*") -> list[Path]:
+    """Remove the temporary files that ``atomic_write`` left in ``folder`` for targets matching ``pattern``
+    when its process was killed (SIGKILL cannot be caught), those whose writer is no longer running.
+    Returns the paths removed."""
+    removed = []
+    for t in folder.glob(f".{pattern}.*.tmp"):
+        parts = t.name.rsplit(".", 3)
+        if len(parts) == 4 and parts[1].isdigit() and int(parts[1]) != os.getpid() and not _alive(int(parts[1])):
+            t.unlink(missing_ok=True)
+            removed.append(t)
+    return removed
+
+
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     """Call ``write(f)`` on a temporary file in the target's folder, flush and fsync it, then rename it
     over ``path`` (``os.replace``) and fsync the folder. On any failure the temporary file is removed and
-    the old file, if any, is left as it was. Returns the path written."""
+    the old file, if any, is left as it was; a temporary file of the same target left by a killed writer is
+    removed. The file gets the permissions of an ordinary new file (0666 less the umask; a bare temporary
+    file would be 0600). Returns the path written."""
     p = Path(path)
     folder = p.parent if str(p.parent) else Path(".")
     if not folder.is_dir():
         raise InputError(f"{p}: folder {folder} does not exist")
+    remove_stale_temporaries(folder, glob.escape(p.name))
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
+        fd, tmp = tempfile.mkstemp(prefix=_temporary_name(p), suffix=".tmp", dir=folder)
     except OSError as e:
         raise InputError(f"{p}: cannot write in {folder} ({e.strerror})") from None
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()

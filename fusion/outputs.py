@@ -1,0 +1,119 @@
+"""The files a mapping run gives, and its summary.
+
+``write_outputs(run, folder)`` writes ``mesh.ply`` (class colours and per-vertex semantics),
+``mesh_friction.ply`` (the same surface coloured by friction mean), ``map.npz`` (the whole map),
+``render.png`` (three panels: material, friction, colour), ``trajectory.txt`` when the camera was tracked,
+and last ``summary.json``, which ``summary(run, mesh)`` builds. Every file is written atomically.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from fusion.evaluation import label_accuracy
+from fusion.inputs import UNKNOWN_LABEL
+from fusion.mesh import SemanticMesh, recolor
+from fusion.ply import write_ply
+from fusion.store import save_map
+from scenes.formats.files import atomic_write
+
+if TYPE_CHECKING:
+    from fusion.grid import SemanticMap
+    from fusion.pipeline import MapRun
+    from inference.library import MaterialLibrary
+
+TRUTH_TOLERANCE_VOXELS = 3
+"""A vertex takes a kept view's label where its depth agrees with that view's within this many voxels."""
+
+
+def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> dict:
+    """Write the run's files into ``folder`` (which must exist); returns the summary written."""
+    from fusion.render import mesh_panel, render_panels
+
+    out = Path(folder)
+    smap = run.map
+    t0 = time.perf_counter()
+    mesh = smap.extract_mesh("class")
+    write_ply(out / "mesh.ply", mesh)
+    friction = recolor(mesh, "friction", smap.library.colors())
+    write_ply(out / "mesh_friction.ply", friction)
+    save_map(smap, out / "map.npz")
+    if render and len(mesh.triangles):
+        render_panels([mesh_panel(mesh, smap.library, "material (class)"),
+                       mesh_panel(friction, smap.library, "friction mean", "friction"),
+                       mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
+                      out / "render.png")
+    if run.tracked:
+        write_trajectory(out / "trajectory.txt", run)
+    result = summary(run, mesh, export_seconds=time.perf_counter() - t0)
+    atomic_write(out / "summary.json", lambda f: f.write((json.dumps(result, indent=1) + "\n").encode()))
+    return result
+
+
+def summary(run: "MapRun", mesh: SemanticMesh | None = None, export_seconds: float = 0.0) -> dict:
+    """What ``summary.json`` holds: materials, frames used and skipped, voxels and vertices per material,
+    label accuracy against the recording's label images (when it has them), probes, timings, fps, and
+    what is known of the input and the settings."""
+    smap = run.map
+    mesh = smap.extract_mesh("class") if mesh is None else mesh
+    secs = dict(run.seconds, export=export_seconds)
+    return {
+        "materials": smap.library.names,
+        "frames": {"total": len(run.sequence.frames), "used": len(run.used), "skipped": run.skipped},
+        "voxels": {"allocated": smap.block_count() * smap.voxels_per_block, "by_material": voxel_counts(smap)},
+        "vertices": {"total": int(len(mesh.vertices)), "by_material": vertex_counts(mesh, smap.library)},
+        "label_accuracy": mesh_label_accuracy(run, mesh),
+        "tracked": run.tracked,
+        "probes": run.probes,
+        "timings_s": {k: round(v, 3) for k, v in secs.items()},
+        "fps": round(run.fps, 2),
+        "sequence": run.source,
+        "segmenter": run.segmenter,
+        "preset": smap.preset.name,
+        "voxel_size": smap.settings.voxel_size,
+    }
+
+
+def mesh_label_accuracy(run: "MapRun", mesh: SemanticMesh) -> float | None:
+    """Share of the mesh's vertices whose label equals the recording's label images (each vertex takes the
+    label of the first kept view that sees it); None without label images."""
+    if run.truth is None or not len(run.truth):
+        return None
+    truth, _ = run.truth.vertex_truth(mesh.vertices, TRUTH_TOLERANCE_VOXELS * run.map.settings.voxel_size)
+    return label_accuracy(mesh.properties["label"], truth)
+
+
+def voxel_counts(smap: "SemanticMap") -> dict[str, int]:
+    """Observed voxels (those with class evidence) per most likely material."""
+    _, buf = smap.active_blocks()
+    counts = np.zeros(smap.k, dtype=np.int64)
+    per = smap.voxels_per_block
+    for s in range(0, len(buf), 1024):
+        flat = (buf[s:s + 1024, None] * per + np.arange(per)).ravel()
+        beta = smap.read_attribute("beta", flat)
+        seen = beta.any(axis=1)
+        counts += np.bincount(beta[seen].argmax(axis=1), minlength=smap.k)
+    return {name: int(c) for name, c in zip(smap.library.names, counts) if c}
+
+
+def vertex_counts(mesh: SemanticMesh, library: "MaterialLibrary") -> dict[str, int]:
+    """Vertices per label; those without class evidence as ``unobserved``."""
+    c = np.bincount(mesh.properties["label"].astype(np.int64), minlength=256)
+    out = {name: int(n) for name, n in zip(library.names, c) if n}
+    if c[UNKNOWN_LABEL]:
+        out["unobserved"] = int(c[UNKNOWN_LABEL])
+    return out
+
+
+def write_trajectory(path: Path, run: "MapRun") -> None:
+    """The run's camera-to-world poses in the TUM trajectory format, at the frames' timestamps."""
+    from scenes.formats.canonical import pose_line
+
+    stamps = run.sequence.timestamps
+    lines = "".join(pose_line(f"{float(stamps[i]):.6f}", run.trajectory[i]) for i in sorted(run.trajectory))
+    header = "# estimated camera-to-world trajectory (TUM format: timestamp tx ty tz qx qy qz qw)\n"
+    atomic_write(path, lambda f: f.write((header + lines).encode("ascii")))

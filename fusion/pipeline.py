@@ -1,0 +1,285 @@
+"""The whole job from Python: a recording's frames through segmentation into a ``SemanticMap``.
+
+``map_sequence(seq)`` reads (a folder) or takes (a ``scenes.Sequence``) a recording and, frame by frame,
+checks it, segments it, tracks the camera when the recording has no poses (``fusion.tracking``), and
+integrates it; a frame that cannot be used is skipped with its reason. It returns a ``MapRun``: the map,
+the trajectory, the frames used and skipped, timings, and what ``summary.json`` reports. With
+``checkpoint=FOLDER`` it writes checkpoints there (``fusion.checkpoint``) and ``resume=True`` continues
+from the last one, giving the same map as an uninterrupted run. ``fusion.outputs.write_outputs`` writes
+the files a run gives.
+
+    run = map_sequence("recording/", segmenter="labels", voxel_size=0.02)
+    run.map.probe_point([0.1, 0.0, 0.5], [0.61, 0.62, 0.60])
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from inference.errors import InputError
+from inference.library import MaterialLibrary, default_library
+from inference.presets import Preset
+from fusion.evaluation import GroundTruthViews
+from fusion.grid import SemanticMap
+from fusion.probe import ProbeResult, apply_probe
+from fusion.settings import MapSettings
+from fusion.sizing import presize
+from fusion.tracking import ModelView, track_frame
+
+CHECKPOINT_EVERY = 25
+"""Frames between checkpoints when a checkpoint folder is given."""
+SEGMENTERS = ("onnx", "labels", "none")
+"""Named class-evidence sources: the bundled ONNX pipeline, the recording's ``labels/`` images, none."""
+TRUTH_EVERY = 2
+"""Every n-th frame with label images is kept as ground truth for scoring the mesh."""
+
+
+class FrameSegmenter(Protocol):
+    """What ``map_sequence`` needs of a segmenter object (``segmentation.Segmenter`` is one)."""
+
+    def predict(self, rgb: np.ndarray) -> np.ndarray:
+        """(H, W, k) class probabilities over the library, or an (H, W) uint8 label image (255 = unknown)."""
+
+
+@dataclass
+class MapRun:
+    """The outcome of ``map_sequence``.
+
+    ``map`` the ``SemanticMap``; ``sequence`` the recording; ``segmenter`` the class-evidence source's name;
+    ``tracked`` whether the camera was tracked (the recording has no poses); ``trajectory`` the
+    camera-to-world pose of every used frame (given or tracked); ``used`` and ``skipped`` (dicts with
+    ``frame`` and ``reason``) the frames; ``seconds`` the time spent per stage; ``truth`` the label images
+    kept for scoring; ``probes`` one report per applied probe; ``source`` what is known of the input
+    (path, format, what the reader left out).
+    """
+
+    map: SemanticMap
+    sequence: Any
+    segmenter: str
+    tracked: bool
+    trajectory: dict[int, np.ndarray] = field(default_factory=dict)
+    used: list[int] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(
+        ("io", "segmentation", "fusion", "tracking"), 0.0))
+    truth: GroundTruthViews | None = None
+    probes: list[dict] = field(default_factory=list)
+    source: dict = field(default_factory=dict)
+    next_frame: int = 0
+    """The first frame not yet processed (a checkpoint resumes there)."""
+
+    @property
+    def fps(self) -> float:
+        """Frames used per second of reading, segmentation, tracking and fusion."""
+        return len(self.used) / max(sum(self.seconds.values()), 1e-9)
+
+    def frame_pose(self, frame: int) -> np.ndarray:
+        """The camera pose of ``frame`` in the map's coordinates: tracked, or the recording's own."""
+        if self.tracked:
+            if frame not in self.trajectory:
+                raise InputError(f"frame {frame} was skipped, so tracking gave it no pose; use a frame that was "
+                                 "used, or a point or ray")
+            return self.trajectory[frame]
+        pose = np.asarray(self.sequence.poses[frame])
+        if not np.isfinite(pose).all():
+            raise InputError(f"frame {frame} has no camera pose to place a pixel in the map")
+        return pose
+
+    def probe(self, spec: dict) -> ProbeResult:
+        """Apply one probe given as in ``probes.json`` (``scenes.formats.probes.parse_probe`` checks one);
+        pixel probes use this run's poses. Its report is appended to ``probes``."""
+        j = len(self.probes)
+        try:
+            pose = self.frame_pose(spec["frame"]) if "pixel" in spec else None
+        except InputError as e:
+            raise InputError(f"probe {j}: {e}") from None
+        result = apply_probe(self.map, spec, pose, self.sequence.intrinsics)
+        self.probes.append(probe_report(self.map.library, result, j))
+        return result
+
+
+def probe_report(library: MaterialLibrary, r: ProbeResult, index: int = 0) -> dict:
+    """What summary.json says of one probe: hit point, voxels, label and probability before and after."""
+    names = library.names
+    rep: dict = {"probe": index, "hit": r.hit, "samples": len(r.samples)}
+    if not r.hit:
+        rep["reason"] = r.reason
+        return rep
+    rep.update(point=[round(float(x), 4) for x in r.point], voxels=int(len(r.voxels)),
+               before={"label": names[r.label_before], "probability": round(float(r.probs_before.max()), 4)},
+               after={"label": names[r.label_after], "probability": round(float(r.probs_after.max()), 4)})
+    return rep
+
+
+def label_remap(materials: list[str], library: MaterialLibrary) -> np.ndarray:
+    """(256,) uint8 table from a recording's label indices (its ``materials.json``) to library indices; 255
+    stays unknown."""
+    if not materials:
+        raise InputError("--segmenter labels needs the sequence's materials.json (names of its label indices)")
+    aliases = library.alias_map()
+    table = np.full(256, 255, dtype=np.uint8)
+    for i, name in enumerate(materials):
+        if name.lower() not in aliases:
+            raise InputError(f"materials.json: material {name!r} is not in the library "
+                             f"({', '.join(library.names)}); pass --library with it")
+        table[i] = aliases[name.lower()]
+    return table
+
+
+def frame_fault(frame: Any, depth_max: float) -> str | None:
+    """Why a decoded frame cannot be used (None if it can)."""
+    d = frame.depth
+    if not np.isfinite(d).all():
+        return "depth has NaN or inf"
+    if not ((d > 0) & (d <= depth_max)).any():
+        return f"no valid depth (all zero, saturated or beyond depth_max {depth_max:g} m)"
+    return None
+
+
+def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library: MaterialLibrary | None = None,
+                 preset: str | Preset = "default", settings: MapSettings | None = None, device: str = "CPU:0",
+                 progress: Callable[[int, int], None] | None = None, checkpoint: str | Path | None = None,
+                 checkpoint_every: int = CHECKPOINT_EVERY, resume: bool = False, threads: int | None = None,
+                 source: dict | None = None, **overrides: Any) -> MapRun:
+    """Map a recording: ``seq`` a ``scenes.Sequence`` or a folder (any layout ``scenes.read_any`` reads).
+
+    ``segmenter``: "onnx" (the bundled models, ``threads`` onnxruntime threads each), "labels" (the
+    recording's label images), "none", or an object with ``predict(rgb)`` (``FrameSegmenter``).
+    ``library`` (default: the shipped one), ``preset``, ``settings`` and keyword ``overrides`` of its fields
+    (``voxel_size=0.02``) configure the map as ``SemanticMap`` does. ``progress(done, total)`` is called after
+    every frame. ``checkpoint``: a folder for checkpoints every ``checkpoint_every`` frames (0: none);
+    ``resume`` continues from the checkpoint there. ``source`` describes the input for the summary (filled
+    in when ``seq`` is a folder). A run where no frame can be used raises ``InputError``.
+    """
+    from scenes import has_poses, read_any, read_report
+
+    if isinstance(seq, (str, Path)):
+        path = seq
+        seq, fmt = read_any(path, "auto")
+        rep = read_report(seq)
+        source = {"path": str(path), "format": fmt,
+                  "reader_skipped": [{"item": s.item, "reason": s.reason} for s in rep.skipped],
+                  "notes": list(rep.notes)}
+    if len(seq.frames) == 0:
+        raise InputError(f"{seq.name or 'the sequence'}: the sequence has no frames")
+    library = library or default_library()
+    name, model = _segmenter(segmenter, library, threads)
+    tracked = not has_poses(seq)
+    base = MapSettings.with_overrides(settings, overrides)
+    smap = SemanticMap(library, preset, base, device=device, block_count=presize(seq, base, tracked))
+    run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
+                 source=dict(source or {"path": seq.name or None, "format": None}))
+    remap = _remap(seq, library, name == "labels")
+    view = ModelView() if tracked else None
+    folder = Path(checkpoint) if checkpoint is not None else None
+    if resume:
+        if folder is None:
+            raise InputError("resume needs the checkpoint folder")
+        from fusion.checkpoint import load_checkpoint
+
+        load_checkpoint(run, folder)
+    every = checkpoint_every if folder is not None else 0
+    if view is not None and every % view.refresh:
+        every += view.refresh - every % view.refresh  # checkpoint where the model view is rebuilt
+    n = len(seq.frames)
+    start = run.next_frame
+    for i in range(start, n):
+        _step(run, i, model, remap, view)
+        run.next_frame = i + 1
+        if progress is not None:
+            progress(i + 1 - start, n - start)
+        if every and i > 0 and i % every == 0 and i + 1 < n:
+            from fusion.checkpoint import save_checkpoint
+
+            save_checkpoint(run, folder)
+    if not run.used:
+        reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
+        raise InputError(f"no frame of the sequence could be used ({reasons})")
+    return run
+
+
+def _segmenter(segmenter: Any, library: MaterialLibrary, threads: int | None) -> tuple[str, Any]:
+    """(name, model or None) of a segmenter argument."""
+    if isinstance(segmenter, str):
+        if segmenter not in SEGMENTERS:
+            raise InputError(f"unknown segmenter {segmenter!r}; choose {', '.join(SEGMENTERS)} or pass a "
+                             "segmenter object")
+        if segmenter != "onnx":
+            return segmenter, None
+        from segmentation import Segmenter
+
+        return "onnx", Segmenter.from_default(library, threads=threads)
+    if not callable(getattr(segmenter, "predict", None)):
+        raise InputError(f"a segmenter object needs a predict(rgb) method, got {type(segmenter).__name__}")
+    from segmentation import Segmenter
+
+    return ("onnx" if isinstance(segmenter, Segmenter) else type(segmenter).__name__), segmenter
+
+
+def _remap(seq: Any, library: MaterialLibrary, needed: bool) -> np.ndarray | None:
+    """The label table: required for the labels segmenter, otherwise only for scoring (None when the
+    recording's materials do not map onto the library)."""
+    if needed:
+        return label_remap(seq.materials, library)
+    if not seq.materials:
+        return None
+    try:
+        return label_remap(seq.materials, library)
+    except InputError:
+        return None
+
+
+def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, view: ModelView | None) -> None:
+    """Read, check, segment, (track) and integrate frame ``i``; a bad frame is skipped with its reason."""
+    from scenes import FrameError
+
+    smap, secs = run.map, run.seconds
+    t0 = time.perf_counter()
+    try:
+        frame = run.sequence.frames[i]
+    except FrameError as e:
+        run.skipped.append({"frame": i, "reason": str(e)})
+        return
+    reason = frame_fault(frame, smap.settings.depth_max)
+    t1 = time.perf_counter()
+    secs["io"] += t1 - t0
+    if reason:
+        run.skipped.append({"frame": i, "reason": reason})
+        return
+    labels = None if frame.labels is None or remap is None else remap[frame.labels]
+    if model is not None:
+        semantics = model.predict(frame.color)
+    elif run.segmenter == "labels":
+        if frame.labels is None:
+            run.skipped.append({"frame": i, "reason": "no labels image (--segmenter labels)"})
+            return
+        semantics = labels
+    else:
+        semantics = None
+    t2 = time.perf_counter()
+    secs["segmentation"] += t2 - t1
+    pose = frame.pose
+    if view is not None:
+        if not run.trajectory:
+            pose = np.eye(4)
+        else:
+            try:
+                pose = track_frame(smap, view, frame.depth, run.sequence.intrinsics.matrix(),
+                                   run.trajectory[max(run.trajectory)]).T_wc
+            except InputError as e:
+                run.skipped.append({"frame": i, "reason": str(e)})
+                return
+    t3 = time.perf_counter()
+    secs["tracking"] += t3 - t2
+    smap.integrate(frame.depth, frame.color, semantics, run.sequence.intrinsics, pose)
+    if view is not None:
+        view.integrated(i)
+    secs["fusion"] += time.perf_counter() - t3
+    run.used.append(i)
+    run.trajectory[i] = np.asarray(pose, dtype=np.float64)
+    run.truth.add(i, pose, frame.depth, labels, frame.instances)
