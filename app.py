@@ -13,7 +13,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -79,17 +78,6 @@ def _out_folder(path: str) -> Path:
             raise InputError(f"{parent}: exists and is not a folder")
     out.parent.mkdir(parents=True, exist_ok=True)
     return out
-
-
-def _replace_folder(tmp: Path, out: Path) -> None:
-    """Move a completely written folder ``tmp`` to ``out``, replacing an older ``out`` only at the end."""
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def _segmenter(a: argparse.Namespace, library):
@@ -242,31 +230,18 @@ def cmd_export(a: argparse.Namespace) -> int:
 
 
 def cmd_scene(a: argparse.Namespace) -> int:
-    from scenes import make_scene, write_sequence
+    from scenes import make_scene, write_sequence_folder
 
     seq = make_scene(a.name, noise=a.noise, frames=a.frames, width=a.width, height=a.height, seed=a.seed)
-    out = _out_folder(a.out)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        progress = Progress("rendering", always=a.progress)
-        frames = []
-        for f in seq.frames:
-            frames.append(f)
-            progress(len(frames), len(seq.frames))
-        seq.frames = frames
-        write_sequence(seq, tmp)
-        _replace_folder(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    print(f"wrote {out}/: scene {a.name}, {len(frames)} frames {a.width}x{a.height}, "
+    out = write_sequence_folder(seq, _out_folder(a.out), Progress("rendering", always=a.progress))
+    print(f"wrote {out}/: scene {a.name}, {len(seq.frames)} frames {a.width}x{a.height}, "
           f"noise {'on' if a.noise else 'off'}")
     return 0
 
 
 def cmd_view(a: argparse.Namespace) -> int:
     from fusion import load_map, read_ply
-    from fusion.render import mesh_panel, render_panels
+    from fusion.render import mesh_panel, render_panels, show_window
 
     path = Path(a.file)
     if path.suffix == ".npz":
@@ -282,12 +257,7 @@ def cmd_view(a: argparse.Namespace) -> int:
         raise InputError(f"{path}: the mesh has no triangles")
     panel = mesh_panel(mesh, library, path.name, "class" if path.suffix == ".npz" else "rgb")
     if os.environ.get("DISPLAY") and not a.screenshot:
-        from fusion.render import to_polydata
-        import pyvista as pv
-
-        p = pv.Plotter()
-        p.add_mesh(to_polydata(panel.vertices, panel.triangles, panel.colors), scalars="rgb", rgb=True)
-        p.show()
+        show_window(panel)
         return 0
     shot = Path(a.screenshot or path.with_suffix(".png"))
     render_panels([panel], shot)

@@ -206,13 +206,15 @@ class SemanticMap:
 
     def make_room(self, new_blocks: int) -> None:
         """Make sure ``new_blocks`` more blocks fit before a frame allocates them. An empty map sizes itself
-        to ``FIRST_FRAME_ROOM`` times its first frame's blocks (the fixed initial capacity says nothing of a
-        recording's extent); later the capacity doubles, by ``reserve``, so Open3D never rehashes mid-frame."""
-        need = self.block_count() + int(new_blocks)
-        if need <= self.capacity():
+        to at least ``FIRST_FRAME_ROOM`` times its first frame's blocks (the fixed initial capacity says
+        nothing of a recording's extent; growing an empty grid copies nothing); later the capacity doubles,
+        by ``reserve``, so Open3D never rehashes mid-frame."""
+        if self.block_count() == 0:
+            self.reserve(FIRST_FRAME_ROOM * int(new_blocks))
             return
-        first = FIRST_FRAME_ROOM * int(new_blocks) if self.block_count() == 0 else 0
-        self.reserve(max(need, 2 * self.capacity(), first))
+        need = self.block_count() + int(new_blocks)
+        if need > self.capacity():
+            self.reserve(max(need, 2 * self.capacity()))
 
     def reserve(self, blocks: int) -> None:
         """Grow the capacity to at least ``blocks``, keeping every block and attribute. On the CPU the grid is

@@ -31,10 +31,11 @@ TRUTH_TOLERANCE_VOXELS = 3
 
 
 def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> dict:
-    """Write the run's files into ``folder`` (which must exist); returns the summary written."""
+    """Write the run's files into ``folder`` (created if missing); returns the summary written."""
     from fusion.render import mesh_panel, render_panels
 
     out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
     smap = run.map
     t0 = time.perf_counter()
     mesh = smap.extract_mesh("class")

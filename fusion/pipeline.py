@@ -91,14 +91,20 @@ class MapRun:
         return pose
 
     def probe(self, spec: dict) -> ProbeResult:
-        """Apply one probe given as in ``probes.json`` (``scenes.formats.probes.parse_probe`` checks one);
-        pixel probes use this run's poses. Its report is appended to ``probes``."""
+        """Touch the map: one probe given as in ``probes.json``, e.g. ``{"point": [x, y, z], "friction":
+        samples, "radius": 0.05}`` (or ``"ray"``, or ``"pixel"`` with ``"frame"``: placed with this run's
+        poses); checked like a file's entry. Its report is appended to ``probes`` (summary.json's)."""
+        from scenes.formats.probes import parse_probe
+
         j = len(self.probes)
+        intr = self.sequence.intrinsics
+        plain = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in dict(spec).items()}
+        spec = parse_probe(plain, f"probe {j}", len(self.sequence.frames), intr.width, intr.height)
         try:
             pose = self.frame_pose(spec["frame"]) if "pixel" in spec else None
         except InputError as e:
             raise InputError(f"probe {j}: {e}") from None
-        result = apply_probe(self.map, spec, pose, self.sequence.intrinsics)
+        result = apply_probe(self.map, spec, pose, intr)
         self.probes.append(probe_report(self.map.library, result, j))
         return result
 

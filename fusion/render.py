@@ -86,6 +86,14 @@ def _camera(vertices: np.ndarray) -> tuple[list[float], list[float], list[float]
     return list(eye), list(centre), list(up)
 
 
+def show_window(panel: Panel) -> None:
+    """Open a pyvista window on the panel's mesh (needs a display); returns when it is closed."""
+    pv = _pyvista()
+    plotter = pv.Plotter(title=panel.title or "touchmap")
+    plotter.add_mesh(to_polydata(panel.vertices, panel.triangles, panel.colors), scalars="rgb", rgb=True)
+    plotter.show()
+
+
 def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, int] = (640, 520),
                   camera: tuple | None = None) -> Path:
     """Render the panels side by side into one PNG at ``path`` (written atomically); returns the path."""

@@ -23,6 +23,7 @@ from inference.normal_gamma import friction_mean, friction_variance
 from inference.errors import InputError
 from inference.library import default_library
 from scenes import make_scene
+from helpers import canonical, voxel_table
 
 LIB = default_library()
 DEPTH_MAX = MapSettings().depth_max
@@ -64,36 +65,6 @@ def true_materials(points: np.ndarray) -> np.ndarray:
     pid = cp["primitive_ids"].numpy().astype(np.int64)
     offsets = np.cumsum([0] + [len(t) for t in scene.triangle_materials])
     return np.concatenate(scene.triangle_materials)[offsets[gid] + pid]
-
-
-def canonical(mesh):
-    """Vertices sorted by position (Open3D's extraction order is not deterministic), triangles as sorted
-    vertex triples in that order, properties in that order."""
-    order = np.lexsort(mesh.vertices.T[::-1])
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    tri = np.sort(rank[mesh.triangles], axis=1)
-    tri = tri[np.lexsort(tri.T[::-1])]
-    return mesh.vertices[order], tri, {k: v[order] for k, v in mesh.properties.items()}, mesh.colors[order]
-
-
-def state(m: SemanticMap) -> dict[str, np.ndarray]:
-    """Every attribute of every allocated voxel, keyed by voxel, plus the Normal-Gamma table."""
-    keys, buf = m.active_blocks()
-    order = np.lexsort(keys.T[::-1])
-    r3 = m.voxels_per_block
-    flat = (buf[order][:, None] * r3 + np.arange(r3)).reshape(-1)
-    out = {name: m.read_attribute(name, flat) for name in m.channels}
-    res = m.settings.block_resolution
-    i = np.arange(r3)
-    local = np.stack([i % res, (i // res) % res, i // (res * res)], axis=1)
-    out["voxels"] = (keys[order][:, None, :] * res + local).reshape(-1, 3)
-    if hasattr(m.ng, "export"):
-        k, v = m.ng.export()
-        o = np.lexsort(k.T[::-1]) if len(k) else np.arange(0)
-        out["ng_keys"] = k[o]
-        out.update({f"ng_{i}": x[o] for i, x in enumerate(v)})
-    return out
 
 
 def pixel_ray(frame, intr, u, v):
@@ -139,7 +110,7 @@ def test_uint16_depth_matches_float_depth():
         mm = np.round(f.depth * 1000).astype(np.uint16)
         a.integrate(mm.astype(np.float32) / 1000, f.color, f.labels, seq.intrinsics, f.pose)
         b.integrate(mm, f.color, f.labels, seq.intrinsics, f.pose, depth_scale=1000.0)
-    sa, sb = state(a), state(b)
+    sa, sb = voxel_table(a), voxel_table(b)
     for k in sa:
         np.testing.assert_allclose(sa[k], sb[k], atol=2e-5)
 
@@ -218,14 +189,14 @@ def test_one_frame_gives_each_voxel_the_mean_label_evidence_of_its_pixels():
     assert has.all()
     close = np.isclose(got, expected[allocated], rtol=1e-5, atol=1e-6).all(axis=1)
     assert close.mean() > 0.995  # float32 rounding may put a point on the other side of a voxel boundary
-    assert np.count_nonzero(state(m)["beta"].any(axis=1)) == pytest.approx(allocated.sum(), rel=0.002)
+    assert np.count_nonzero(voxel_table(m)["beta"].any(axis=1)) == pytest.approx(allocated.sum(), rel=0.002)
 
 
 def test_block_lookup_through_the_table_or_by_sorting_is_the_same(monkeypatch):
     from fusion import integrate
-    table = state(build(voxel_size=0.02))
+    table = voxel_table(build(voxel_size=0.02))
     monkeypatch.setattr(integrate, "TABLE_CELLS", 0)
-    unique = state(build(voxel_size=0.02))
+    unique = voxel_table(build(voxel_size=0.02))
     np.testing.assert_array_equal(table["voxels"], unique["voxels"])
     np.testing.assert_array_equal(table["beta"], unique["beta"])
 
@@ -238,20 +209,20 @@ def test_probability_maps_equal_label_images(band):
         known = frame.labels != UNKNOWN_LABEL
         p[known, frame.labels[known]] = 1.0
         return p
-    a, b = state(build(one_hot, voxel_size=0.02, semantic_band=band)), state(build(voxel_size=0.02, semantic_band=band))
+    a, b = voxel_table(build(one_hot, voxel_size=0.02, semantic_band=band)), voxel_table(build(voxel_size=0.02, semantic_band=band))
     np.testing.assert_allclose(a["beta"], b["beta"], rtol=1e-6, atol=1e-7)
 
 
 def test_semantic_band_updates_more_voxels_and_stays_accurate():
-    narrow = state(clean_map())
+    narrow = voxel_table(clean_map())
     wide = build(semantic_band=VOXEL)
-    assert (state(wide)["beta"].any(axis=1).sum()) > 1.5 * narrow["beta"].any(axis=1).sum()
+    assert (voxel_table(wide)["beta"].any(axis=1).sum()) > 1.5 * narrow["beta"].any(axis=1).sum()
     assert label_accuracy(wide) >= 0.98
 
 
 def test_fresh_voxels_hold_the_initial_beta_and_evidence_is_capped():
     m = clean_map()
-    beta = state(m)["beta"]
+    beta = voxel_table(m)["beta"]
     seen = beta.any(axis=1)
     assert seen.sum() > 1000
     total = beta[seen].sum(axis=1)
@@ -275,7 +246,7 @@ def test_beta_stays_normal_float32_over_long_recordings():
     cap = m.preset.concentration_cap
     for _ in range(int(np.log(1e-47) / np.log(cap / (cap + 1)))):
         m.integrate(depth, color, labels, K, f.pose)
-    beta = state(m)["beta"]
+    beta = voxel_table(m)["beta"]
     seen = beta[:, 0] > 0
     assert seen.sum() > 10 and np.all(beta[seen] >= np.finfo(np.float32).tiny)
     intr, z = seq.intrinsics, float(f.depth[H // 2, W // 2])
@@ -305,7 +276,7 @@ def test_pixel_probe_hits_surface_and_updates_only_contact_voxels_as_bmm_says():
         near = near[m.flat_indices(near) >= 0]
         beta0, _ = m.read_beta(m.flat_indices(near))
         ng0 = m.ng.read(m.flat_indices(near), near)
-        before = state(m)
+        before = voxel_table(m)
 
         r = m.probe_pixel(f.pose, seq.intrinsics, u, v, samples)
         assert r.hit, r.reason
@@ -313,7 +284,7 @@ def test_pixel_probe_hits_surface_and_updates_only_contact_voxels_as_bmm_says():
         assert len(r.voxels) > 0
         assert np.all(np.linalg.norm(r.voxels * VOXEL - r.point, axis=1) <= radius + 1e-9)
         # Only the contact voxels changed...
-        after = state(m)
+        after = voxel_table(m)
         changed = np.flatnonzero((after["beta"] != before["beta"]).any(axis=1))
         assert {tuple(x) for x in after["voxels"][changed]} == {tuple(x) for x in r.voxels}
         new_ng = {tuple(x) for x in after["ng_keys"]} - {tuple(x) for x in before["ng_keys"]}
@@ -382,12 +353,12 @@ def test_pixel_probes_touch_the_surface_of_the_extracted_mesh():
 
 def test_missed_ray_changes_nothing():
     m = build(voxel_size=0.02)
-    before = state(m)
+    before = voxel_table(m)
     r = m.probe_ray([0.0, 0.0, 2.0], [0.0, 0.0, 1.0], [0.5, 0.6])
     assert not r.hit and "no surface" in r.reason and r.point is None and len(r.voxels) == 0
     r = m.probe_point([0.0, 0.0, 2.5], 0.5)
     assert not r.hit
-    after = state(m)
+    after = voxel_table(m)
     assert before.keys() == after.keys()
     for k in before:
         assert np.array_equal(before[k], after[k]), k
@@ -541,7 +512,7 @@ def test_save_load_export_gives_the_same_mesh_and_properties(tmp_path):
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and np.array_equal(a[3], b[3])
     for k in a[2]:
         assert np.array_equal(a[2][k], b[2][k]), k
-    sa, sb = state(m), state(back)
+    sa, sb = voxel_table(m), voxel_table(back)
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
     # The probed voxels' friction survives: a probe-touched point reads the same after loading.
@@ -623,7 +594,7 @@ def test_geometry_only_and_matrix_intrinsics():
     stats = a.integrate(f.depth, f.color, None, seq.intrinsics.matrix(), f.pose)
     b.integrate(f.depth, f.color, None, seq.intrinsics, f.pose)
     assert stats.frustum_blocks > 0 and stats.semantic_voxels == 0
-    sa, sb = state(a), state(b)
+    sa, sb = voxel_table(a), voxel_table(b)
     assert not sa["beta"].any()
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
@@ -643,6 +614,6 @@ def test_device_tensor_path_matches_numpy_views(monkeypatch):
     fast = probed_map()
     monkeypatch.setattr(SemanticMap, "on_cpu", property(lambda self: False))
     slow = probed_map()
-    sa, sb = state(slow), state(fast)
+    sa, sb = voxel_table(slow), voxel_table(fast)
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k

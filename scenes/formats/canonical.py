@@ -12,7 +12,12 @@ and read by ``read_sequence`` (layout in scenes/README.md).
 from __future__ import annotations
 
 import math
+import os
 import re
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -270,3 +275,29 @@ def read_sequence(folder: str | Path) -> Sequence:
 
     return Sequence(intrinsics=intr, frames=LazyFrames(poses, timestamps, load), materials=materials,
                     instances=instances, probes=probes, scene=None, name=root.name, depth_scale=depth_scale)
+
+
+def write_sequence_folder(seq: Sequence, folder: str | Path,
+                          progress: Callable[[int, int], None] | None = None) -> Path:
+    """Write ``seq`` as a new canonical folder: the frames are rendered (``progress(done, total)`` after
+    each) and written into a temporary folder beside ``folder``, which replaces ``folder`` only when
+    complete, so an interrupted write leaves the old folder (or none) behind."""
+    out = Path(folder)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        frames = []
+        for f in seq.frames:
+            frames.append(f)
+            if progress is not None:
+                progress(len(frames), len(seq.frames))
+        write_sequence(replace(seq, frames=frames), tmp)
+        old = out.with_name(f".{out.name}.old-{os.getpid()}") if out.exists() else None
+        if old is not None:
+            os.replace(out, old)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out

@@ -140,6 +140,16 @@ class SyntheticScene:
         normals[hit] = n
         return RayHits(t, material, instance, normals)
 
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For world points (N, 3): (material (N,) uint8 and instance (N,) uint16 of the nearest surface,
+        distance (N,) to it): the truth a reconstructed mesh's vertices are scored against."""
+        pts = np.ascontiguousarray(np.asarray(points, np.float32).reshape(-1, 3))
+        r = self._rc.compute_closest_points(o3d.core.Tensor(pts))
+        g = r["geometry_ids"].numpy().astype(np.int64)
+        material = self._tri_material[self._tri_offset[g] + r["primitive_ids"].numpy().astype(np.int64)]
+        distance = np.linalg.norm(r["points"].numpy() - pts, axis=1)
+        return material, (g + 1).astype(np.uint16), distance
+
     def occluded(self, origins: np.ndarray, directions: np.ndarray, t_near: float = 0.0,
                  t_far: float = 1.0) -> np.ndarray:
         """(N,) bool: whether anything lies on each ray between ``t_near`` and ``t_far`` (direction units)."""

@@ -1,0 +1,169 @@
+"""The pipeline as a library: map_sequence and write_outputs give what `app.py process` gives; the README's
+Python example runs as written; defaults live in one place; the map sizes itself; output files are ordinary."""
+import json
+import os
+import re
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import app
+import inference
+from fusion import MapSettings, SemanticMap, load_map, map_sequence, read_ply, write_outputs
+from fusion.demo import DEMO_VOXEL
+from fusion.grid import FIRST_FRAME_ROOM
+from inference.bmm import bmm_update as bmm_update_module
+from inference.errors import InputError
+from inference.library import default_library
+from scenes import make_scene, read_sequence
+from helpers import canonical, voxel_table
+
+ROOT = Path(__file__).resolve().parents[1]
+LIB = default_library()
+
+
+def same_tables(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_map_sequence_and_write_outputs_give_the_files_of_app_process(cone_small, tmp_path):
+    cli = tmp_path / "cli"
+    assert app.main(["process", str(cone_small), "--out", str(cli), "--segmenter", "labels"]) == 0
+    run = map_sequence(cone_small, segmenter="labels")
+    lib_summary = write_outputs(run, tmp_path / "lib")
+    cli_summary = json.loads((cli / "summary.json").read_text())
+    assert sorted(p.name for p in (tmp_path / "lib").iterdir()) == sorted(p.name for p in cli.iterdir())
+    for name in ("mesh.ply", "mesh_friction.ply"):
+        (va, ta, pa, ca), (vb, tb, pb, cb) = canonical(read_ply(cli / name)), canonical(read_ply(tmp_path / "lib" / name))
+        np.testing.assert_array_equal(va, vb)
+        np.testing.assert_array_equal(ta, tb)
+        np.testing.assert_array_equal(ca, cb)
+        assert pa.keys() == pb.keys()
+        for prop in pa:
+            np.testing.assert_array_equal(pa[prop], pb[prop], err_msg=prop)
+    same_tables(voxel_table(cli / "map.npz"), voxel_table(tmp_path / "lib" / "map.npz"))
+    for key in ("materials", "frames", "voxels", "vertices", "label_accuracy", "tracked", "probes", "segmenter",
+                "preset", "voxel_size"):
+        assert lib_summary[key] == cli_summary[key], key
+    assert cli_summary["sequence"]["format"] == lib_summary["sequence"]["format"] == "canonical"
+
+
+def test_readme_python_example_runs_as_written(tmp_path, monkeypatch, capsys):
+    readme = (ROOT / "README.md").read_text()
+    section = readme[readme.index("## Python API"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {"__name__": "readme"})
+    out = capsys.readouterr().out
+    assert "vision says rocks" in out and "now wood" in out  # what the README says it prints
+    summary = json.loads((tmp_path / "out" / "board_map" / "summary.json").read_text())
+    assert summary["probes"][0]["hit"] and summary["probes"][0]["after"]["label"] == "wood"
+    assert (tmp_path / "out" / "board_map" / "render.png").stat().st_size > 0
+
+
+def test_output_files_are_readable_by_other_users(cone_small, tmp_path):
+    old = os.umask(0o022)
+    try:
+        assert app.main(["process", str(cone_small), "--out", str(tmp_path / "o"), "--segmenter", "labels"]) == 0
+    finally:
+        os.umask(old)
+    for p in (tmp_path / "o").iterdir():
+        assert stat.S_IMODE(p.stat().st_mode) == 0o644, p.name
+
+
+def test_defaults_live_in_map_settings():
+    d = MapSettings()
+    assert (d.voxel_size, d.depth_max, d.contact_radius, d.sdf_trunc) == (0.01, 5.0, 0.02, 0.04)
+    assert SemanticMap(LIB).settings == d
+    assert MapSettings(voxel_size=0.05).sdf_trunc == pytest.approx(0.2)
+    assert MapSettings(voxel_size=0.05).contact_radius == 0.02  # metres, not voxels
+    process = app.build_parser().parse_args(["process", "seq", "--out", "o"])
+    assert (process.voxel_size, process.depth_max) == (d.voxel_size, d.depth_max)
+    assert DEMO_VOXEL == d.voxel_size
+    with pytest.raises(InputError, match="unknown map setting"):
+        SemanticMap(LIB, voxel=0.01)
+
+
+def test_a_contact_smaller_than_the_voxels_touches_the_cell_it_lands_in():
+    seq = make_scene("board", noise=False, frames=4, width=160, height=120)
+    m = SemanticMap(LIB, voxel_size=0.05)
+    for f in seq.frames:
+        m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
+    r = m.probe_point([0.0, 0.1, 0.03], [0.5])  # default radius: 2 cm, under half a voxel
+    assert r.hit and 1 <= len(r.voxels) <= 8
+    cell = np.floor(r.point / 0.05).astype(int)
+    assert np.all((r.voxels >= cell) & (r.voxels <= cell + 1))
+
+
+def test_inference_exports_bmm_update():
+    assert inference.bmm_update is bmm_update_module
+    assert {"bmm_update", "add_vision_evidence", "class_probabilities", "friction_pdf"} <= set(inference.__all__)
+
+
+def test_a_map_with_default_capacity_grows_to_the_map_a_presized_one_builds():
+    seq = make_scene("room", noise=False, frames=6, width=320, height=240)
+    frames = list(seq.frames)
+    grown, presized = SemanticMap(LIB, voxel_size=0.02), SemanticMap(LIB, voxel_size=0.02, block_count=40000)
+    capacities = []
+    for i, f in enumerate(frames):
+        for m in (grown, presized):
+            m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
+        capacities.append(grown.capacity())
+        if i == 0:
+            first = grown.block_count()
+    assert capacities[0] >= FIRST_FRAME_ROOM * first  # sized from its first frame, not the fixed default
+    assert presized.capacity() == 40000
+    same_tables(voxel_table(grown), voxel_table(presized))
+
+
+def test_reserve_keeps_every_block_and_attribute():
+    seq = make_scene("cone", noise=False, frames=3, width=160, height=120)
+    m = SemanticMap(LIB, voxel_size=0.02, ng_layout="dense")
+    for f in seq.frames:
+        m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
+    m.probe_point(m.extract_mesh().vertices[100], [0.4, 0.42])
+    before = voxel_table(m)
+    m.reserve(4 * m.capacity())
+    assert m.capacity() >= 4 * len(before["keys"])
+    same_tables(before, voxel_table(m))
+    f = seq.frames[0]
+    m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)  # the grown grid still integrates
+
+
+class LabelsOf:
+    """A segmenter object of the user's: the recording's own label images, looked up by colour frame."""
+
+    def __init__(self, seq):
+        self.frames = {f.color.tobytes(): f.labels for f in seq.frames}
+
+    def predict(self, rgb: np.ndarray) -> np.ndarray:
+        return self.frames[rgb.tobytes()]
+
+
+def test_a_segmenter_object_drives_the_map_like_the_labels_it_returns(cone_small):
+    seq = read_sequence(cone_small)
+    a = map_sequence(seq, segmenter="labels", voxel_size=0.02)
+    b = map_sequence(seq, segmenter=LabelsOf(seq), voxel_size=0.02)
+    assert b.segmenter == "LabelsOf"
+    same_tables(voxel_table(a.map), voxel_table(b.map))
+    with pytest.raises(InputError, match="predict"):
+        map_sequence(seq, segmenter=object())
+
+
+def test_progress_reports_every_frame_and_checkpoints_resume_to_the_same_map(cone_small, tmp_path):
+    calls = []
+    whole = map_sequence(cone_small, segmenter="labels", progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(i + 1, 12) for i in range(12)]
+    part = map_sequence(read_sequence(cone_small), segmenter="labels", checkpoint=tmp_path, checkpoint_every=4)
+    assert (tmp_path / "checkpoint.json").is_file()
+    state = json.loads((tmp_path / "checkpoint.json").read_text())
+    assert state["next_frame"] == 9  # the last checkpoint of 12 frames every 4
+    resumed = map_sequence(cone_small, segmenter="labels", checkpoint=tmp_path, resume=True)
+    assert resumed.used == whole.used == part.used
+    same_tables(voxel_table(whole.map), voxel_table(resumed.map))
+    with pytest.raises(InputError, match="checkpoint"):
+        map_sequence(cone_small, segmenter="labels", resume=True)
