@@ -3,6 +3,7 @@ PY ?= python3.11
 VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+TRAIN_STAMP := $(VENV)/.installed-train
 
 .PHONY: setup demo test bench clean
 
@@ -12,10 +13,14 @@ $(STAMP): pyproject.toml requirements.txt
 	@bash tools/setup.sh "$(PY)" "$(VENV)"
 	@touch $(STAMP)
 
+$(TRAIN_STAMP): $(STAMP) requirements-train.txt
+	@$(VPY) -m pip install -q -r requirements-train.txt
+	@touch $(TRAIN_STAMP)
+
 demo: $(STAMP)
 	$(VPY) app.py demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) $(TRAIN_STAMP)
 	$(VPY) -m pytest
 
 bench: $(STAMP)

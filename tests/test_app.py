@@ -1,5 +1,6 @@
 """app.py end to end: process, probe, query, export, scene, view; readers agree; tracking without poses."""
 import json
+import re
 import shutil
 
 import numpy as np
@@ -7,8 +8,13 @@ import open3d as o3d
 import pytest
 
 import app
-from fusion import read_ply
+import inference
+from fusion import load_map, read_ply
+from inference.library import default_library
 from scenes import make_scene, read_sequence, write_sequence, write_tum
+from helpers import voxel_table
+
+LIB = default_library()
 
 
 def run(*args: str) -> int:
@@ -22,13 +28,20 @@ def processed(cone_clean, tmp_path_factory):
     return out
 
 
-def test_process_with_label_images_reaches_97_percent_label_accuracy(processed):
+def test_process_with_label_images_labels_97_percent_of_vertices_with_their_true_material(processed):
+    """Scored against the scene's own surfaces (the material of the triangle nearest each vertex), not
+    against the label images that were fused."""
     summary = json.loads((processed / "summary.json").read_text())
-    assert summary["label_accuracy"] >= 0.97
     assert summary["frames"] == {"total": 20, "used": 20, "skipped": []}
-    assert summary["materials"][summary["materials"].index("hard_rubber")] == "hard_rubber"
-    assert summary["vertices"]["by_material"]["hard_rubber"] > 0
     assert set(summary["timings_s"]) >= {"io", "segmentation", "fusion", "export"}
+    mesh = read_ply(processed / "mesh.ply")
+    truth, _, dist = make_scene("cone", noise=False, frames=20, width=320, height=240).scene.closest(mesh.vertices)
+    near = dist < 0.02
+    assert near.mean() > 0.99
+    label = mesh.properties["label"][near]
+    assert np.mean(label == truth[near]) >= 0.97
+    cone = truth[near] == LIB.index("hard_rubber")
+    assert cone.sum() > 1000 and np.mean(label[cone] == LIB.index("hard_rubber")) >= 0.9
 
 
 def test_process_writes_every_output(processed):
@@ -44,19 +57,47 @@ def test_mesh_ply_carries_per_vertex_properties_readable_by_open3d(processed):
     assert len(o3.vertices) == len(mesh.vertices) and len(o3.triangles) == len(mesh.triangles)
 
 
-def test_probe_query_export_round_trip(processed, tmp_path, capsys):
+def test_probe_changes_the_contact_voxels_as_bmm_update_says_and_nothing_else(processed, tmp_path, capsys):
     map_path = tmp_path / "map.npz"
     shutil.copy(processed / "map.npz", map_path)
-    point = [0.1, 0.05, 0.53]  # on the traffic cone
-    assert run("query", map_path, "--point", *point) == 0
-    before = json.loads(capsys.readouterr().out)
-    samples = ["0.62", "0.60", "0.63", "0.61", "0.64", "0.62", "0.60", "0.61", "0.63", "0.62"]
-    assert run("probe", map_path, "--friction", *samples, "--point", *point, "--radius", "0.04") == 0
+    smap, before = load_map(map_path), voxel_table(map_path)
+    point, radius = [0.1, 0.05, 0.53], 0.04  # on the traffic cone
+    samples = [0.62, 0.60, 0.63, 0.61, 0.64, 0.62, 0.60, 0.61, 0.63, 0.62]
+    assert run("probe", map_path, "--friction", *samples, "--point", *point, "--radius", radius) == 0
     out = capsys.readouterr().out
-    assert "hit" in out and "before" in out and "after" in out
+    hit, count = re.match(r"hit \[(.*?)\] \((\d+) voxels updated with 10 samples\)", out).groups()
+    hit, count = np.array([float(x) for x in hit.split(",")]), int(count)
+    after = voxel_table(map_path)
+    for name in ("keys", "voxels", "tsdf", "weight", "color"):
+        np.testing.assert_array_equal(before[name], after[name], err_msg=name)
+    changed = np.flatnonzero((before["beta"] != after["beta"]).any(axis=1))
+    # The contact set, from the map before the probe: observed voxels within the radius of the hit point
+    # and within one voxel of the surface (the printed hit point is rounded: leave the rim undecided).
+    s = smap.settings
+    d = np.linalg.norm(before["voxels"] * s.voxel_size - hit, axis=1)
+    near_surface = (before["weight"][:, 0] > 0) & (np.abs(before["tsdf"][:, 0] * s.sdf_trunc) <= s.voxel_size)
+    rim = np.abs(d - radius) < 2e-4
+    inside = np.flatnonzero(near_surface & (d <= radius) & ~rim)
+    assert len(changed) == count and count > 20
+    assert set(inside) <= set(changed) <= set(np.flatnonzero(near_surface & ((d <= radius) | rim)))
+    # Each contact voxel: the ten samples, in order, through inference.bmm_update from its stored belief.
+    beta = before["beta"][changed].astype(np.float64)
+    beta[~beta.any(axis=1)] = smap.initial_beta
+    state = (beta, *(np.broadcast_to(p, beta.shape).astype(np.float64) for p in smap.ng_prior))
+    for x in samples:
+        state = inference.bmm_update(*state, x)
+    np.testing.assert_allclose(after["beta"][changed], state[0], rtol=1e-4)
+    assert before["ng_keys"].shape == (0, 3)
+    touched = before["voxels"][changed]
+    order = np.lexsort(touched.T[::-1])  # the table's order
+    np.testing.assert_array_equal(after["ng_keys"], touched[order])
+    for name, expect in zip(("ng_a", "ng_kappa", "ng_b", "ng_gamma"), state[1:]):
+        np.testing.assert_allclose(after[name], expect[order], rtol=1e-4, err_msg=name)
+    assert run("query", map_path, "--point", *point) == 0
+    q = json.loads(capsys.readouterr().out)
+    assert q["label"] == "hard_rubber" and q["friction_mean"] == pytest.approx(0.62, abs=0.05)
     assert run("export", map_path, "--out", tmp_path / "f.ply", "--color", "friction") == 0
-    assert read_ply(tmp_path / "f.ply").vertices.shape[0] > 0
-    assert before["friction_mean"] is not None
+    assert len(read_ply(tmp_path / "f.ply").vertices) == len(read_ply(processed / "mesh.ply").vertices)
 
 
 def test_canonical_and_tum_give_the_same_mesh(cone_clean, tmp_path):
@@ -128,3 +169,56 @@ def test_demo_corrects_the_ice_patch_and_draws_it(tmp_path, capsys):
     assert (tmp_path / "ice.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for name in ("ice_vision.ply", "ice_corrected.ply", "ice_map.npz"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+# -- options given on the command line --------------------------------------------------------------------
+
+def test_process_with_the_bundled_onnx_models_by_default(cone_small, tmp_path):
+    out = tmp_path / "out"
+    assert run("process", cone_small, "--out", out, "--no-render") == 0  # --segmenter onnx is the default
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["segmenter"] == "onnx" and summary["frames"]["used"] == 12
+    mesh = read_ply(out / "mesh.ply")
+    truth, _, dist = make_scene("cone", noise=False, frames=12, width=160, height=120).scene.closest(mesh.vertices)
+    near = dist < 0.02
+    assert np.mean(mesh.properties["label"][near] == truth[near]) >= 0.8  # the models' own labels, not fused truth
+    assert len(summary["vertices"]["by_material"]) >= 3
+
+
+def test_process_preset_paper_is_the_maps_preset(cone_small, tmp_path):
+    for preset in ("paper", "default"):
+        assert run("process", cone_small, "--out", tmp_path / preset, "--segmenter", "labels", "--no-render",
+                   "--preset", preset) == 0
+        assert json.loads((tmp_path / preset / "summary.json").read_text())["preset"] == preset
+    paper, default = load_map(tmp_path / "paper" / "map.npz"), load_map(tmp_path / "default" / "map.npz")
+    assert paper.preset.name == "paper" and paper.preset != default.preset
+    assert not np.array_equal(voxel_table(paper)["beta"], voxel_table(default)["beta"])
+
+
+def test_process_library_file_gives_the_maps_classes(cone_small, tmp_path):
+    lib = LIB.to_dict()
+    cork = dict(lib["materials"][0], name="cork", color=[190, 150, 100], aliases=["cork board"])
+    lib["materials"].append(cork)
+    path = tmp_path / "library.json"
+    path.write_text(json.dumps(lib))
+    assert run("process", cone_small, "--out", tmp_path / "out", "--segmenter", "labels", "--no-render",
+               "--library", path) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["materials"] == LIB.names + ["cork"]
+    assert load_map(tmp_path / "out" / "map.npz").library.names == LIB.names + ["cork"]
+
+
+def test_process_intrinsics_and_format_options(cone_clean, tmp_path):
+    tum = tmp_path / "tum"
+    write_tum(read_sequence(cone_clean), tum)
+    camera = tmp_path / "camera.json"
+    (tum / "intrinsics.json").rename(camera)
+    args = ("--segmenter", "none", "--no-render")
+    assert run("process", tum, "--out", tmp_path / "a", "--format", "tum", "--intrinsics", camera, *args) == 0
+    assert run("process", cone_clean, "--out", tmp_path / "b", *args) == 0
+    a, b = read_ply(tmp_path / "a" / "mesh.ply"), read_ply(tmp_path / "b" / "mesh.ply")
+    assert len(a.vertices) == len(b.vertices)
+    notes = json.loads((tmp_path / "a" / "summary.json").read_text())["sequence"]["notes"]
+    assert any(str(camera) in n for n in notes)
+    assert run("process", tum, "--out", tmp_path / "c", "--format", "canonical", *args) == 2  # not that layout
+    assert not (tmp_path / "c").exists()

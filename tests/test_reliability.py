@@ -171,7 +171,7 @@ def test_probe_on_an_empty_map(tmp_path, capsys):
 def test_bad_probes_file(cone_small, tmp_path, capsys):
     p = tmp_path / "probes.json"
     _write_json(p, [{"point": [0, 0, 0], "friction": [0.5, float("nan")]}])
-    p.write_text(p.read_text().replace("NaN", "NaN"))
+    assert "NaN" in p.read_text()  # Python's json writes (and reads) the bare NaN token
     expect_error(capsys, process(cone_small, tmp_path / "out", "--probes", p), tmp_path, "friction")
 
 

@@ -341,7 +341,8 @@ def test_lazy_frames_and_poses() -> None:
     assert len(seq.frames) == 5 and seq.poses.shape == (5, 4, 4)
     assert np.array_equal(seq.frames[-1].pose, seq.poses[4])
     assert [f.timestamp for f in seq.frames[1:3]] == pytest.approx([1 / 30, 2 / 30])
-    assert seq.frames[0].T_wc is seq.frames[0].T_wc or np.array_equal(seq.frames[0].T_wc, seq.poses[0])
+    first = seq.frames[0]
+    assert first.T_wc is first.pose and np.array_equal(first.T_wc, seq.poses[0])
     with pytest.raises(IndexError):
         seq.frames[5]
     assert seq.materials == LIB.names

@@ -1,15 +1,22 @@
 """The training code (optional extra: torch, transformers): the exports of untrained models fit the layouts the
-runtime decodes, and MaskNet's target assignment and losses behave on a hand-built batch. Skipped where the
-training extra is not installed."""
+runtime decodes, and MaskNet's target assignment and losses behave on a hand-built batch. `make test` installs
+the extra (requirements-train.txt), so these run in CI, where a missing extra fails instead of skipping; a
+plain pytest in an environment without it skips them."""
 from __future__ import annotations
 
 from pathlib import Path
 
+import os
+
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
-transformers = pytest.importorskip("transformers")
+if os.environ.get("CI"):
+    import torch
+    import transformers
+else:
+    torch = pytest.importorskip("torch")
+    transformers = pytest.importorskip("transformers")
 
 from inference.library import default_library  # noqa: E402
 from segmentation import FastSAM, SegFormer, Segmenter  # noqa: E402
