@@ -18,7 +18,9 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from fusion import SemanticMap, load_map, save_map, write_ply
+from fusion import MapSettings, SemanticMap, load_map, save_map, write_ply
+from fusion.grid import DEFAULT_BLOCK_COUNT
+from fusion.sizing import presize
 from fusion.inputs import UNKNOWN_LABEL
 from inference.library import default_library
 from scenes import make_scene
@@ -96,16 +98,34 @@ def _wrong_labels(share: float):
 
 def _label_accuracy(seq, smap: SemanticMap) -> float:
     """Share of mesh vertices whose label is the material of the nearest scene triangle."""
-    rc = o3d.t.geometry.RaycastingScene()
-    for obj in seq.scene.objects:
-        wm = obj.world_mesh()
-        rc.add_triangles(o3c.Tensor(wm.vertices.astype(np.float32)), o3c.Tensor(wm.triangles.astype(np.uint32)))
     mesh = smap.extract_mesh()
-    cp = rc.compute_closest_points(o3c.Tensor(mesh.vertices))
-    offsets = np.cumsum([0] + [len(t) for t in seq.scene.triangle_materials])
-    truth = np.concatenate(seq.scene.triangle_materials)[offsets[cp["geometry_ids"].numpy().astype(np.int64)]
-                                                         + cp["primitive_ids"].numpy().astype(np.int64)]
+    truth, _, _ = seq.scene.closest(mesh.vertices)
     return float(np.mean(mesh.properties["label"] == truth))
+
+
+GROWTH_FRAMES = 20
+
+
+def _growth_rows(lib) -> list[dict]:
+    """A map created with the default capacity against one pre-sized from the recording (``fusion.sizing``),
+    each fed the same room frames (640x480, 1 cm, label images): the cost of growing the grid."""
+    seq = make_scene("room", noise=False, frames=GROWTH_FRAMES, width=640, height=480, seed=0)
+    frames = list(seq.frames)
+    settings = MapSettings()
+    seconds = {}
+    for name, blocks in (("default capacity", DEFAULT_BLOCK_COUNT), ("pre-sized", presize(seq, settings, False))):
+        smap = SemanticMap(lib, settings=settings, block_count=blocks)
+        t0 = time.perf_counter()
+        for f in frames:
+            smap.integrate(f.depth, f.color, _labels(f, lib.k), seq.intrinsics, f.pose)
+        seconds[name] = time.perf_counter() - t0
+        capacity = smap.capacity()
+        del smap
+    return [{"name": f"{GROWTH_FRAMES} room frames, map with the default capacity", "unit": "s",
+             "value": seconds["default capacity"],
+             "note": f"pre-sized from sampled frames: {seconds['pre-sized']:.2f} s (capacity {capacity}); the "
+                     "map sizes itself from its first frame, then doubles ahead of need (before: 6.6 s "
+                     "against 1.0 s here, Open3D rehashing mid-frame)"}]
 
 
 def _probs(frame, k: int) -> np.ndarray:
@@ -201,4 +221,5 @@ def run() -> list[dict]:
                      f"{m.block_count() * m.voxels_per_block:,} voxels allocated "
                      f"({m.memory()['grid'] / 2 ** 20:.0f} MiB), {SCALE_FRAMES} frames"})
         del m
+    rows += _growth_rows(lib)
     return rows

@@ -220,5 +220,7 @@ def test_process_intrinsics_and_format_options(cone_clean, tmp_path):
     assert len(a.vertices) == len(b.vertices)
     notes = json.loads((tmp_path / "a" / "summary.json").read_text())["sequence"]["notes"]
     assert any(str(camera) in n for n in notes)
-    assert run("process", tum, "--out", tmp_path / "c", "--format", "canonical", *args) == 2  # not that layout
-    assert not (tmp_path / "c").exists()
+    shutil.copy(camera, tum / "intrinsics.json")  # now detected as TUM, and readable as TUM
+    assert run("process", tum, "--out", tmp_path / "c", *args) == 0
+    assert run("process", tum, "--out", tmp_path / "d", "--format", "canonical", *args) == 2  # not that layout
+    assert not (tmp_path / "d").exists()

@@ -55,16 +55,7 @@ def clean_map() -> SemanticMap:
 
 def true_materials(points: np.ndarray) -> np.ndarray:
     """Material of the scene triangle nearest each point."""
-    scene = sequence()[0].scene
-    rc = o3d.t.geometry.RaycastingScene()
-    for obj in scene.objects:
-        wm = obj.world_mesh()
-        rc.add_triangles(o3c.Tensor(wm.vertices.astype(np.float32)), o3c.Tensor(wm.triangles.astype(np.uint32)))
-    cp = rc.compute_closest_points(o3c.Tensor(points.astype(np.float32)))
-    gid = cp["geometry_ids"].numpy().astype(np.int64)
-    pid = cp["primitive_ids"].numpy().astype(np.int64)
-    offsets = np.cumsum([0] + [len(t) for t in scene.triangle_materials])
-    return np.concatenate(scene.triangle_materials)[offsets[gid] + pid]
+    return sequence()[0].scene.closest(points)[0]
 
 
 def pixel_ray(frame, intr, u, v):
