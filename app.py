@@ -190,6 +190,8 @@ def cmd_probe(a: argparse.Namespace) -> int:
     save_map(smap, a.map)
     r = smap.query(rep["point"])
     print(f"hit {rep['point']} ({rep['voxels']} voxels updated with {rep['samples']} samples)")
+    print(f"  informs: segment {rep['segment']}, all its voxels" if rep["mode"] == "segment" else
+          f"  informs: the contact only ({rep['mode'][7:]})")
     print(f"  before: {rep['before']['label']} {rep['before']['probability']:.1%}")
     print(f"  after:  {rep['after']['label']} {rep['after']['probability']:.1%}")
     _print_distribution("now at the contact", r.probs[0], smap.library.names)

@@ -2,7 +2,7 @@
 
 Seed paper section III-A: a KinectFusion-style signed distance field that also stores semantics. Grid
 attributes per voxel: ``tsdf`` and ``weight`` (Open3D's, tsdf in units of ``sdf_trunc``), ``color`` (RGB 0..255),
-``beta`` (k, the Dirichlet of eq. 4-5) and, with the dense layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each,
+``beta`` (k, the Dirichlet of eq. 4-5), ``segment`` (id, confidence; ``fusion.segments``) and, with the dense layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each,
 the Normal-Gamma of every class; see ``fusion.ng_store``). All float32.
 
 A voxel's integer coordinates ``v`` put it at ``v * voxel_size`` in the world (Open3D's convention); block
@@ -31,6 +31,8 @@ from fusion import integrate as _integrate
 from fusion import mesh as _mesh
 from fusion import probe as _probe
 from fusion import query as _query
+from inference.touch import TouchModel
+from fusion.segments import Segments
 from fusion.ng_store import NG_NAMES, DenseNormalGamma, NormalGammaStore, SparseNormalGamma
 from fusion.settings import MapSettings
 
@@ -44,7 +46,7 @@ BETA_FLOOR = float(np.finfo(np.float32).tiny)
 
 def attribute_channels(k: int, ng_layout: str) -> dict[str, int]:
     """Grid attribute names and channel counts for k classes and a Normal-Gamma layout (all float32)."""
-    channels = {"tsdf": 1, "weight": 1, "color": 3, "beta": k}
+    channels = {"tsdf": 1, "weight": 1, "color": 3, "beta": k, "segment": 2}
     if ng_layout == "dense":
         channels.update({name: k for name in NG_NAMES})
     return channels
@@ -100,6 +102,10 @@ class SemanticMap:
         self.grid = self._new_grid(block_count)
         self.ng: NormalGammaStore = (DenseNormalGamma(self, self.ng_prior) if dense
                                      else SparseNormalGamma(self.k, self.ng_prior, self.device))
+        self.segments = Segments(self.k)
+        """Segment table and drag records (``fusion.segments``)."""
+        self.touch_model = TouchModel.from_library(library)
+        """How a drag's friction speaks for each class (``inference.touch``)."""
         self.frames_integrated = 0
         self.last_block_coords: o3c.Tensor | None = None
         """Block coordinates the last integrated frame touched (e.g. for ray-casting a model view)."""
@@ -247,9 +253,11 @@ class SemanticMap:
     # -- operations (each lives in its own module) ----------------------------------------------------------
 
     def integrate(self, depth: np.ndarray, color: np.ndarray, semantics: np.ndarray | None, intrinsics: Any,
-                  T_wc: np.ndarray, depth_scale: float | None = None) -> _integrate.FrameStats:
-        """Fuse one RGB-D frame and its class evidence; see ``fusion.integrate.integrate_frame``."""
-        return _integrate.integrate_frame(self, depth, color, semantics, intrinsics, T_wc, depth_scale)
+                  T_wc: np.ndarray, depth_scale: float | None = None,
+                  instances: np.ndarray | None = None) -> _integrate.FrameStats:
+        """Fuse one RGB-D frame, its class evidence and its instance masks; see
+        ``fusion.integrate.integrate_frame``."""
+        return _integrate.integrate_frame(self, depth, color, semantics, intrinsics, T_wc, depth_scale, instances)
 
     def probe_ray(self, origin: np.ndarray, direction: np.ndarray, samples: Any,
                   contact_radius: float | None = None, max_distance: float | None = None) -> _probe.ProbeResult:

@@ -114,6 +114,21 @@ class Semantics(NamedTuple):
 UNKNOWN_LABEL = 255
 
 
+def as_instances(instances: Any, camera: Camera) -> np.ndarray | None:
+    """None or an (H, W) non-negative integer instance-id image (0 = no instance), as int64."""
+    if instances is None:
+        return None
+    s = np.asarray(instances)
+    if s.shape != (camera.height, camera.width) or s.dtype.kind not in "ui":
+        raise InputError(f"instances: expected an integer image of shape {(camera.height, camera.width)}, got "
+                         f"{s.dtype} {s.shape}")
+    if s.dtype.kind == "i" and (s < 0).any():
+        raise InputError("instances: ids must be >= 0 (0 = no instance)")
+    if s.size and int(s.max()) >= 65536:
+        raise InputError("instances: ids must be below 65536")
+    return s.astype(np.int64, copy=False)
+
+
 def as_semantics(semantics: Any, camera: Camera, k: int) -> Semantics | None:
     """None (geometry only), an (H, W) integer label image (255 = unknown) or an (H, W, k) probability map.
 

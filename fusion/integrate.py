@@ -24,7 +24,9 @@ import open3d.core as o3c
 
 from inference.dirichlet import add_class_shares, add_vision_evidence, row_sums
 from inference.errors import InputError
-from fusion.inputs import UNKNOWN_LABEL, Camera, Semantics, as_camera, as_color, as_depth, as_pose, as_semantics
+from fusion.inputs import (UNKNOWN_LABEL, Camera, Semantics, as_camera, as_color, as_depth, as_instances, as_pose,
+                           as_semantics)
+from fusion.segments import integrate_instances
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -42,17 +44,21 @@ class FrameStats(NamedTuple):
 
 
 def integrate_frame(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, semantics: np.ndarray | None,
-                    intrinsics: Any, T_wc: np.ndarray, depth_scale: float | None = None) -> FrameStats:
+                    intrinsics: Any, T_wc: np.ndarray, depth_scale: float | None = None,
+                    instances: np.ndarray | None = None) -> FrameStats:
     """Fuse a frame: ``depth`` (H, W) float32 metres (0 = invalid) or uint16 in units of ``depth_scale``
     per metre (default 1000), ``color`` (H, W, 3) uint8, ``semantics`` None, an (H, W) uint8 label image
     (255 = unknown: no evidence) or (H, W, k) class probabilities, ``intrinsics`` an ``Intrinsics``-like
-    object or a 3x3 camera matrix (the image size is then the depth's), ``T_wc`` the camera-to-world pose."""
+    object or a 3x3 camera matrix (the image size is then the depth's), ``T_wc`` the camera-to-world pose,
+    ``instances`` None or the mask stage's (H, W) integer instance ids (0 = none), fused into the map's
+    segments through the same pixel samples as the class evidence (``fusion.segments``)."""
     shape = np.shape(depth)
     cam = as_camera(intrinsics, *(shape[1::-1] if len(shape) == 2 else (None, None)))
     T = as_pose(T_wc)
     d = as_depth(depth, cam, depth_scale)
     c = as_color(color, cam)
     sem = as_semantics(semantics, cam, smap.k)
+    inst = as_instances(instances, cam) if sem is not None else None
     if sem is not None:
         _check_reach(cam, T, smap.settings)
     blocks = integrate_geometry(smap, d, c, cam, T)
@@ -60,7 +66,7 @@ def integrate_frame(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, s
     if sem is None:
         return FrameStats(len(blocks.coords), 0, 0, 0)
     stride = smap.settings.pixel_stride or auto_stride(d, cam, smap.settings.voxel_size)
-    n_pix, n_vox = integrate_semantics(smap, d, sem, cam, T, stride, smap.frames_integrated - 1, blocks)
+    n_pix, n_vox = integrate_semantics(smap, d, sem, cam, T, stride, smap.frames_integrated - 1, blocks, inst)
     return FrameStats(len(blocks.coords), n_pix, n_vox, stride)
 
 
@@ -124,8 +130,8 @@ def auto_stride(depth: np.ndarray, cam: Camera, voxel_size: float) -> int:
 
 
 def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, cam: Camera,
-                        T_wc: np.ndarray, stride: int, frame_index: int,
-                        blocks: FrameBlocks) -> tuple[int, int]:
+                        T_wc: np.ndarray, stride: int, frame_index: int, blocks: FrameBlocks,
+                        instances: np.ndarray | None = None) -> tuple[int, int]:
     """Add the frame's class evidence to the voxels of the semantic band that lie in the frame's
     ``blocks``; returns (pixels, voxels) used.
 
@@ -166,6 +172,9 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
         beta, _ = smap.read_beta(rows)
         beta = add_vision_evidence(beta, evidence, weight=w, cap=cap, out=beta)
     smap.write_beta(rows, beta)
+    if instances is not None:
+        inst = np.take(instances.reshape(-1), at)
+        integrate_instances(smap, flat, np.tile(inst, 2 * m + 1) if m else inst)
     return n, len(rows)
 
 

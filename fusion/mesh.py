@@ -3,7 +3,8 @@
 Geometry is Open3D's ``extract_triangle_mesh`` (marching cubes on the TSDF); each vertex then gets the
 point query of ``fusion.query`` (trilinear over the voxels around it): ``label`` (the most likely class;
 a vertex without class evidence nearby has the prior, confidence 1 / k), ``confidence``, ``friction_mean``,
-``friction_std`` and ``entropy``. Colours: ``class`` (the library colour of the label),
+``friction_std``, ``entropy`` and ``segment`` (int32: the map segment of the nearest voxel, 0 = none; see
+``fusion.segments``). Colours: ``class`` (the library colour of the label),
 ``friction`` (the mean on a colour ramp over ``friction_range``), ``entropy`` (entropy / log k on the ramp)
 or ``rgb`` (the fused image colour).
 """
@@ -23,7 +24,9 @@ if TYPE_CHECKING:
 COLOR_MODES = ("class", "friction", "entropy", "rgb")
 FRICTION_RANGE = (0.0, 1.2)
 """Friction coefficients mapped to the ends of the colour ramp by default."""
-PROPERTIES = ("label", "confidence", "friction_mean", "friction_std", "entropy")
+PROPERTIES = ("label", "confidence", "friction_mean", "friction_std", "entropy", "segment")
+_DTYPES = {"label": np.uint8, "segment": np.int32}
+"""Property dtypes other than float32."""
 
 _RAMP = np.array([[40, 20, 90], [45, 90, 150], [30, 150, 140], [100, 200, 90], [245, 225, 50]], dtype=np.float64)
 """Dark violet -> blue -> teal -> green -> yellow: light increases monotonically, readable in grey."""
@@ -68,7 +71,7 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
         "weight_threshold", weight_threshold)
     if smap.block_count() == 0:
         v = np.zeros((0, 3), dtype=np.float32)
-        empty = {p: np.zeros(0, dtype=np.uint8 if p == "label" else np.float32) for p in PROPERTIES}
+        empty = {p: np.zeros(0, dtype=_DTYPES.get(p, np.float32)) for p in PROPERTIES}
         none = np.zeros((0, 3), dtype=np.uint8)
         return SemanticMesh(v, np.zeros((0, 3), dtype=np.int32), none, v.copy(), empty, none)
     m = smap.grid.extract_triangle_mesh(threshold)
@@ -77,7 +80,7 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
     normals = m.vertex.normals.cpu().numpy().astype(np.float32) if "normals" in m.vertex else None
     q = smap.query(vertices.astype(np.float64))
     props = {"label": q.label.astype(np.uint8), "confidence": q.confidence, "friction_mean": q.friction_mean,
-             "friction_std": q.friction_std, "entropy": q.entropy}
+             "friction_std": q.friction_std, "entropy": q.entropy, "segment": q.segment.astype(np.int32)}
     rgb = (np.clip(m.vertex.colors.cpu().numpy(), 0.0, 1.0) * 255).round().astype(np.uint8)
     mesh = SemanticMesh(vertices, triangles, rgb, normals, props, rgb)
     return recolor(mesh, color_by, smap.library.colors(), friction_range)

@@ -110,13 +110,15 @@ class MapRun:
 
 
 def probe_report(library: MaterialLibrary, r: ProbeResult, index: int = 0) -> dict:
-    """What summary.json says of one probe: hit point, voxels, label and probability before and after."""
+    """What summary.json says of one probe: hit point, voxels, the segment it informs and how (``mode``),
+    label and probability before and after."""
     names = library.names
     rep: dict = {"probe": index, "hit": r.hit, "samples": len(r.samples)}
     if not r.hit:
         rep["reason"] = r.reason
         return rep
-    rep.update(point=[round(float(x), 4) for x in r.point], voxels=int(len(r.voxels)),
+    rep.update(point=[round(float(x), 4) for x in r.point], voxels=int(len(r.voxels)), segment=r.segment,
+               mode=r.mode,
                before={"label": names[r.label_before], "probability": round(float(r.probs_before.max()), 4)},
                after={"label": names[r.label_after], "probability": round(float(r.probs_after.max()), 4)})
     return rep

@@ -2,7 +2,7 @@
 
 Open3D 0.20 drops custom vertex attributes when it writes a mesh PLY, so the mesh is written here. Layout:
 vertex properties x, y, z (float), nx, ny, nz (float, when the mesh has normals), red, green, blue (uchar),
-then each entry of ``SemanticMesh.properties`` in order (``label`` uchar, the others float); faces as
+then each entry of ``SemanticMesh.properties`` in order (``label`` uchar, ``segment`` int, the others float); faces as
 ``list uchar int vertex_indices``. Open3D, pyvista (VTK) and MeshLab read it; the extra properties are
 standard PLY scalar properties that readers which know them keep.
 """

@@ -27,9 +27,11 @@ import open3d.core as o3c
 
 from inference.bmm import bmm_update_sequence
 from inference.dirichlet import class_probabilities
+from inference.touch import drag_log_evidence, segment_posterior
 from inference.errors import InputError
 from fusion.inputs import as_camera, as_direction, as_points, as_pose, as_samples, positive
 from fusion.query import sample_tsdf
+from fusion.segments import voxel_segments
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -61,6 +63,11 @@ class ProbeResult:
     weights: np.ndarray
     probs_before: np.ndarray | None
     probs_after: np.ndarray | None
+    segment: int = 0
+    """The map segment the contact lies on (0: none)."""
+    mode: str = ""
+    """How the drag informs the class: "segment" (every voxel of the segment), or "local: ..." (the contact
+    only, when the segment's drags disagree or there is no segment)."""
 
     @property
     def label_before(self) -> int | None:
@@ -256,14 +263,31 @@ def _touch(smap: "SemanticMap", point: np.ndarray, samples: np.ndarray, radius: 
     w = np.exp(-(dist / radius) ** 2)
     w /= w.sum()
     beta, _ = smap.read_beta(flat)
-    ng = smap.ng.read(flat, voxels)
-    before = w @ class_probabilities(beta.astype(np.float64))
-    new_beta, *new_ng = bmm_update_sequence(beta, *ng, samples)
-    # Classes a drag rules out shrink geometrically; storage floors them (in place) to stay positive.
-    smap.write_beta(flat, new_beta)
+    vision = class_probabilities(beta.astype(np.float64))
+    table = smap.segments
+    seg = table.resolve(smap.read_attribute("segment", flat)[:, 0].astype(np.int64))
+    labelled = seg[seg > 0]
+    segment = int(np.bincount(labelled).argmax()) if len(labelled) else 0
+    centres = voxels * smap.settings.voxel_size
+    before = w @ segment_posterior(vision, table.log_evidence(seg, centres))
+    prior = segment_vision(smap, segment) if segment else w @ vision
+    table.add_drag(segment, point, radius, drag_log_evidence(samples, smap.touch_model), prior)
+    # The surface's friction at the contact: the seed's update (eq. 7-13 as corrected) of the contact voxels'
+    # Normal-Gamma. Its Dirichlet is not written: touch speaks for the class through the drag records,
+    # apart from vision's capped evidence, so later frames cannot wash it out.
+    _, *new_ng = bmm_update_sequence(beta, *smap.ng.read(flat, voxels), samples)
     smap.ng.write(flat, voxels, tuple(new_ng))
-    after = w @ class_probabilities(new_beta)
-    return ProbeResult(True, "", point, normal, distance, samples, voxels, w, before, after)
+    after = w @ segment_posterior(vision, table.log_evidence(seg, centres))
+    mode = ("segment" if table.agrees(segment) else "local: the segment's drags disagree") if segment \
+        else "local: no segment"
+    return ProbeResult(True, "", point, normal, distance, samples, voxels, w, before, after, segment, mode)
+
+
+def segment_vision(smap: "SemanticMap", segment: int) -> np.ndarray:
+    """(k,) mean vision class belief (eq. 5) of the voxels of ``segment``."""
+    seg, flat, _ = voxel_segments(smap)
+    beta, _ = smap.read_beta(flat[seg == segment])
+    return class_probabilities(beta.astype(np.float64)).mean(axis=0)
 
 
 def apply_probe(smap: "SemanticMap", spec: dict, pose: np.ndarray | None = None,

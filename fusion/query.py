@@ -3,7 +3,9 @@
 Class probabilities: eq. (5) per voxel (``inference.dirichlet.class_probabilities``), averaged over the
 corner voxels that have class evidence with weights w_c = trilinear weight (floored at ``EVIDENCE_FLOOR``)
 x concentration sum(beta_c), renormalised: the corners' evidence is pooled, so a corner seen once counts
-less than one seen in many frames. A point whose corners have no evidence gets the prior. Friction: the
+less than one seen in many frames. A point whose corners have no evidence gets the prior. Where the map has
+been touched, each corner's belief is first its vision belief times its touch evidence, normalised
+(``inference.touch.segment_posterior`` with ``fusion.segments.Segments.log_evidence``). Friction: the
 point's belief is that mixture of its corners, so its pdf is sum_c w_c sum_i p_ci t_ci (eq. 6 per corner);
 its mean and variance come from ``inference.normal_gamma.friction_mean`` / ``friction_variance`` over the
 8k (corner, class) components. ``sample_tsdf`` interpolates the TSDF (and its gradient) for probes.
@@ -17,6 +19,7 @@ import numpy as np
 
 from inference.dirichlet import class_probabilities, entropy
 from inference.normal_gamma import friction_mean, friction_variance
+from inference.touch import segment_posterior
 from fusion.inputs import as_points
 
 if TYPE_CHECKING:
@@ -32,7 +35,8 @@ EVIDENCE_FLOOR = 1e-3
 class QueryResult:
     """Per point: ``probs`` (n, k) class probabilities, ``label`` (n,) most likely class (index into the
     library), ``confidence`` its probability, ``entropy`` (nats) of ``probs``, ``friction_mean`` and
-    ``friction_std`` of the friction mixture, ``observed`` whether any voxel around it has class evidence."""
+    ``friction_std`` of the friction mixture, ``observed`` whether any voxel around it has class evidence,
+    ``segment`` (below)."""
 
     probs: np.ndarray
     label: np.ndarray
@@ -41,6 +45,8 @@ class QueryResult:
     friction_mean: np.ndarray
     friction_std: np.ndarray
     observed: np.ndarray
+    segment: np.ndarray
+    """(n,) the map segment of the voxel nearest each point (0: none)."""
 
 
 def cells(smap: "SemanticMap", points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -87,7 +93,8 @@ def query(smap: "SemanticMap", points: Any) -> QueryResult:
     if not parts:
         parts = [_query_chunk(smap, points)]
     return QueryResult(*(np.concatenate(arrays) for arrays in zip(*(
-        (p.probs, p.label, p.confidence, p.entropy, p.friction_mean, p.friction_std, p.observed) for p in parts))))
+        (p.probs, p.label, p.confidence, p.entropy, p.friction_mean, p.friction_std, p.observed, p.segment)
+        for p in parts))))
 
 
 def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
@@ -103,6 +110,12 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
     w = np.where(observed[:, None], np.maximum(w, EVIDENCE_FLOOR) * has * beta.sum(axis=1).reshape(n, 8), w)
     w /= w.sum(axis=1, keepdims=True)
     p_c = class_probabilities(beta).reshape(n, 8, k)
+    seg = smap.segments.resolve(smap.read_attribute("segment", np.maximum(flat.reshape(-1), 0))[:, 0]
+                                .astype(np.int64) * (flat.reshape(-1) >= 0))
+    if len(smap.segments.drag_segment):
+        # Touch evidence (fusion.segments) turns each corner's vision belief into its posterior.
+        log_l = smap.segments.log_evidence(seg, voxels.reshape(-1, 3) * smap.settings.voxel_size)
+        p_c = segment_posterior(p_c.reshape(-1, k), log_l).reshape(n, 8, k)
     probs = np.einsum("nc,nck->nk", w, p_c)
     # Points whose corners all hold the prior Normal-Gamma have a k-component mixture; the others the full
     # 8k-component one.
@@ -119,5 +132,7 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
         var[t] = friction_variance(mix, a, kappa, b, gamma)
     probs = probs.astype(np.float32)
     label = probs.argmax(axis=1)
+    nearest = np.argmax(factors.prod(axis=2), axis=1)  # the corner voxel nearest each point
     return QueryResult(probs, label, probs[np.arange(n), label], entropy(probs).astype(np.float32),
-                       mean.astype(np.float32), np.sqrt(var).astype(np.float32), observed)
+                       mean.astype(np.float32), np.sqrt(var).astype(np.float32), observed,
+                       seg.reshape(n, 8)[np.arange(n), nearest])

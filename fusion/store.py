@@ -32,10 +32,15 @@ from inference.presets import Preset
 from scenes.formats.files import atomic_write
 from fusion.grid import DEFAULT_BLOCK_COUNT, SemanticMap, attribute_channels
 from fusion.ng_store import NG_NAMES, SparseNormalGamma
+from fusion.segments import Segments
 from fusion.settings import MapSettings
 
 FORMAT = "touchmap-map"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: voxel segments (grid attribute ``segment``) and the segment table with the drag records."""
+SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)), "drag_segment": ("<i8", (None,)),
+                  "drag_point": ("<f8", (None, 3)), "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
+                  "drag_prior": ("<f8", (None, "k"))}
 _BITS = "little"
 
 
@@ -55,6 +60,7 @@ def save_map(smap: SemanticMap, path: str | Path) -> Path:
         arrays["ng_keys"] = ng_keys.astype(np.int32)
         for name, v in zip(NG_NAMES, ng_values):
             arrays[f"ng_{name}"] = v.astype(np.float32)
+    arrays.update(smap.segments.to_arrays())
     meta = {"format": FORMAT, "version": FORMAT_VERSION, "settings": smap.settings.to_dict(),
             "preset": smap.preset.to_dict(), "library": smap.library.to_dict(),
             "frames_integrated": smap.frames_integrated}
@@ -97,9 +103,12 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
                 m = members["ng_keys"][1][0]
                 for name in NG_NAMES:
                     _expect(members, f"ng_{name}", "<f4", (m, k), where)
+            for name, (dtype, shape) in SEGMENT_ARRAYS.items():
+                _expect(members, name, dtype, tuple(k if e == "k" else e for e in shape), where)
             smap = SemanticMap(library, preset, block_count=max(n, DEFAULT_BLOCK_COUNT), device=device,
                                **settings.to_dict())
             _fill(smap, npz, masks, sparse, where)
+            smap.segments = _segments(npz, k, where)
             smap.frames_integrated = frames
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
         if isinstance(e, InputError):
@@ -181,6 +190,21 @@ def _fill(smap: SemanticMap, npz: Any, masks: dict[str, np.ndarray], sparse: boo
                 raise InputError(f"{where}: Normal-Gamma entries for voxels outside the map's blocks")
             values = tuple(_checked(npz, f"ng_{name}", where) for name in NG_NAMES)
             smap.ng.write(flat, ng_keys, values)
+
+
+def _segments(npz: Any, k: int, where: str) -> Segments:
+    """The segment table, checked: parents point at earlier or equal ids, drags at known segments."""
+    arrays = {name: npz[name] for name in SEGMENT_ARRAYS}
+    parent = arrays["seg_parent"]
+    if len(parent) == 0 or parent[0] != 0 or (parent < 0).any() or (parent > np.arange(len(parent))).any():
+        raise InputError(f"{where}: the segment table is damaged")
+    if ((arrays["drag_segment"] < 0) | (arrays["drag_segment"] >= len(parent))).any() or len(
+            {len(arrays[n]) for n in ("drag_segment", "drag_point", "drag_radius", "drag_log_z", "drag_prior")}) > 1:
+        raise InputError(f"{where}: the drag records are damaged")
+    for name in ("drag_point", "drag_radius", "drag_log_z", "drag_prior"):
+        if not np.all(np.isfinite(arrays[name])):
+            raise InputError(f"{where}: array {name!r} holds NaN or infinite values")
+    return Segments.from_arrays(k, arrays)
 
 
 _POSITIVE = {"beta", "kappa", "b", "gamma", "ng_kappa", "ng_b", "ng_gamma"}

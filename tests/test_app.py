@@ -11,6 +11,7 @@ import app
 import inference
 from fusion import load_map, read_ply
 from inference.library import default_library
+from inference.touch import drag_log_evidence
 from scenes import make_scene, read_sequence, write_sequence, write_tum
 from helpers import voxel_table
 
@@ -68,9 +69,12 @@ def test_probe_changes_the_contact_voxels_as_bmm_update_says_and_nothing_else(pr
     hit, count = re.match(r"hit \[(.*?)\] \((\d+) voxels updated with 10 samples\)", out).groups()
     hit, count = np.array([float(x) for x in hit.split(",")]), int(count)
     after = voxel_table(map_path)
-    for name in ("keys", "voxels", "tsdf", "weight", "color"):
+    for name in ("keys", "voxels", "tsdf", "weight", "color", "beta", "segment"):  # vision's evidence included
         np.testing.assert_array_equal(before[name], after[name], err_msg=name)
-    changed = np.flatnonzero((before["beta"] != after["beta"]).any(axis=1))
+    assert before["ng_keys"].shape == (0, 3)
+    touched = after["ng_keys"]
+    changed = np.flatnonzero(np.isin(before["voxels"].view([("", np.int64)] * 3),
+                                     touched.astype(np.int64).view([("", np.int64)] * 3)).ravel())
     # The contact set, from the map before the probe: observed voxels within the radius of the hit point
     # and within one voxel of the surface (the printed hit point is rounded: leave the rim undecided).
     s = smap.settings
@@ -80,19 +84,21 @@ def test_probe_changes_the_contact_voxels_as_bmm_update_says_and_nothing_else(pr
     inside = np.flatnonzero(near_surface & (d <= radius) & ~rim)
     assert len(changed) == count and count > 20
     assert set(inside) <= set(changed) <= set(np.flatnonzero(near_surface & ((d <= radius) | rim)))
-    # Each contact voxel: the ten samples, in order, through inference.bmm_update from its stored belief.
+    # Each contact voxel's friction: the ten samples, in order, through inference.bmm_update.
     beta = before["beta"][changed].astype(np.float64)
     beta[~beta.any(axis=1)] = smap.initial_beta
     state = (beta, *(np.broadcast_to(p, beta.shape).astype(np.float64) for p in smap.ng_prior))
     for x in samples:
         state = inference.bmm_update(*state, x)
-    np.testing.assert_allclose(after["beta"][changed], state[0], rtol=1e-4)
-    assert before["ng_keys"].shape == (0, 3)
-    touched = before["voxels"][changed]
-    order = np.lexsort(touched.T[::-1])  # the table's order
-    np.testing.assert_array_equal(after["ng_keys"], touched[order])
+    order = np.lexsort(before["voxels"][changed].T[::-1])  # the table's order
+    np.testing.assert_array_equal(touched, before["voxels"][changed][order])
     for name, expect in zip(("ng_a", "ng_kappa", "ng_b", "ng_gamma"), state[1:]):
         np.testing.assert_allclose(after[name], expect[order], rtol=1e-4, err_msg=name)
+    # The class: the drag is recorded on the cone's segment with its evidence (inference.touch).
+    segments = load_map(map_path).segments
+    cone = int(np.bincount(before["segment"][changed, 0].astype(np.int64)).argmax())
+    assert segments.drag_segment.tolist() == [cone] and "segment" in out
+    np.testing.assert_allclose(segments.drag_log_z[0], drag_log_evidence(samples, smap.touch_model))
     assert run("query", map_path, "--point", *point) == 0
     q = json.loads(capsys.readouterr().out)
     assert q["label"] == "hard_rubber" and q["friction_mean"] == pytest.approx(0.62, abs=0.05)

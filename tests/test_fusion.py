@@ -17,10 +17,12 @@ import pytest
 from fusion import MapSettings, SemanticMap, load_map, read_ply, save_map, write_ply
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import recolor
+from fusion.query import CORNERS
 from inference.bmm import bmm_update_sequence
 from inference.dirichlet import class_probabilities
 from inference.normal_gamma import friction_mean, friction_variance
 from inference.errors import InputError
+from inference.touch import drag_log_evidence, segment_posterior
 from inference.library import default_library
 from scenes import make_scene
 from helpers import canonical, voxel_table
@@ -113,7 +115,7 @@ def test_grid_grows_beyond_initial_block_count():
         m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
     assert m.block_count() > 16 and m.capacity() >= m.block_count()
     mem = m.memory()
-    assert mem["grid"] == m.capacity() * 512 * (1 + 1 + 3 + LIB.k) * 4
+    assert mem["grid"] == m.capacity() * 512 * (1 + 1 + 3 + LIB.k + 2) * 4  # tsdf, weight, colour, beta, segment
 
 
 # -- semantics ------------------------------------------------------------------------------------------------
@@ -274,26 +276,32 @@ def test_pixel_probe_hits_surface_and_updates_only_contact_voxels_as_bmm_says():
         assert np.linalg.norm(r.point - truth) <= VOXEL
         assert len(r.voxels) > 0
         assert np.all(np.linalg.norm(r.voxels * VOXEL - r.point, axis=1) <= radius + 1e-9)
-        # Only the contact voxels changed...
+        # Vision's evidence is untouched; only the contact voxels' Normal-Gamma changed...
         after = voxel_table(m)
-        changed = np.flatnonzero((after["beta"] != before["beta"]).any(axis=1))
-        assert {tuple(x) for x in after["voxels"][changed]} == {tuple(x) for x in r.voxels}
+        np.testing.assert_array_equal(after["beta"], before["beta"])
+        changed = np.flatnonzero(np.isin(after["voxels"].view([("", np.int64)] * 3),
+                                         after["ng_keys"].astype(np.int64).view([("", np.int64)] * 3)))
         new_ng = {tuple(x) for x in after["ng_keys"]} - {tuple(x) for x in before["ng_keys"]}
-        assert new_ng <= {tuple(x) for x in r.voxels}
-        # ... and they hold bmm_update_sequence of their previous state.
+        assert new_ng <= {tuple(x) for x in r.voxels} and len(changed) >= len(new_ng)
+        # ... and it holds the friction part of bmm_update_sequence of their previous state.
         rows = [int(np.flatnonzero((near == x).all(axis=1))[0]) for x in r.voxels]
         expect = bmm_update_sequence(beta0[rows], *(p[rows] for p in ng0), samples)
         flat = m.flat_indices(r.voxels)
-        np.testing.assert_allclose(m.read_beta(flat)[0], expect[0], rtol=2e-5)
         for got, want in zip(m.ng.read(flat, r.voxels), expect[1:]):
             np.testing.assert_allclose(got, want, rtol=2e-5)
-        np.testing.assert_allclose(r.probs_before, r.weights @ class_probabilities(beta0[rows]), rtol=1e-5)
-        np.testing.assert_allclose(r.probs_after, r.weights @ class_probabilities(expect[0]), rtol=1e-5)
+        # The drag is recorded with its evidence; no segment here, so it speaks for its contact only.
+        assert r.segment == 0 and r.mode == "local: no segment"
+        np.testing.assert_allclose(m.segments.drag_log_z[-1], drag_log_evidence(samples, m.touch_model))
+        vision = class_probabilities(beta0[rows].astype(np.float64))
+        d2 = ((r.voxels[:, None, :] * VOXEL - m.segments.drag_point[None]) ** 2).sum(axis=2)
+        log_l = (d2 <= m.segments.drag_radius ** 2) @ m.segments.drag_log_z  # the drags each voxel is near
+        np.testing.assert_allclose(r.probs_after, r.weights @ segment_posterior(vision, log_l), rtol=1e-5)
 
 
 def test_probe_moves_camouflaged_cone_towards_its_true_material():
     """The cone is hard rubber that looks like concrete. With per-pixel labels 75% concrete, 20% hard rubber
-    and 5% anything (the probe benchmark's setting), 20 samples at hard rubber's friction flip the contact's label."""
+    and 5% anything (the probe benchmark's setting), a 20-sample drag at hard rubber's friction moves the
+    contact towards hard rubber; one drag does not flip it (the two classes' friction overlaps)."""
     seq, frames = sequence()
     hr, cc = LIB.index("hard_rubber"), LIB.index("concrete")
 
@@ -308,10 +316,12 @@ def test_probe_moves_camouflaged_cone_towards_its_true_material():
 
     m = build(camouflaged)
     cone = np.array(next(x["probe_point"] for x in seq.instances if x["true_material"] == "hard_rubber"))
-    r = m.probe_point(cone, np.full(20, LIB.materials[hr].friction.mean))
+    seen = m.query(cone).probs[0, hr]
+    r = m.probe_point(cone, LIB.materials[hr].friction.mean + 0.03 * np.sin(np.arange(20) / 3))
     assert r.hit, r.reason
-    assert r.label_before == cc and r.label_after == hr
-    assert m.query(r.point).label[0] == hr
+    assert r.label_before == cc
+    assert r.probs_after[hr] > r.probs_before[hr] and r.probs_after[cc] < r.probs_before[cc]
+    assert m.query(cone).probs[0, hr] > seen
 
 
 def test_pixel_probes_touch_the_surface_of_the_extracted_mesh():
@@ -420,12 +430,18 @@ def test_query_friction_is_the_mixture_of_the_voxels_beliefs():
     r = m.probe_pixel(frames[4].pose, seq.intrinsics, *PROBE_PIXELS[0], [0.2] * 5, contact_radius=0.05)
     assert r.hit
     prior = [x.astype(np.float64) for x in m.ng_prior]
-    # At a probed voxel's own position the belief is (nearly: neighbours weigh 1e-3) that voxel's.
-    flat = m.flat_indices(r.voxels)
+    # At a probed voxel's own position the belief is (nearly: neighbours weigh 1e-3) that voxel's; take the
+    # voxels whose cell (the neighbours a query there reads) lies within the drag's reach, so all its corners
+    # carry the drag's evidence.
+    inner = np.all([np.linalg.norm((r.voxels + c) * 0.02 - r.point, axis=1) <= 0.05 for c in CORNERS], axis=0)
+    voxels = r.voxels[inner]
+    assert len(voxels) >= 3
+    flat = m.flat_indices(voxels)
     beta, _ = m.read_beta(flat)
-    params = [x.astype(np.float64) for x in m.ng.read(flat, r.voxels)]
-    q = m.query(r.voxels * 0.02)
-    p = class_probabilities(beta.astype(np.float64))
+    params = [x.astype(np.float64) for x in m.ng.read(flat, voxels)]
+    q = m.query(voxels * 0.02)
+    p = segment_posterior(class_probabilities(beta.astype(np.float64)),  # vision times the drag's evidence
+                          m.segments.log_evidence(np.zeros(len(flat), dtype=np.int64), voxels * 0.02))
     np.testing.assert_allclose(q.friction_mean, friction_mean(p, params[0]), rtol=2e-3)
     np.testing.assert_allclose(q.friction_std, np.sqrt(friction_variance(p, *params)), rtol=2e-2)
     # Far from probes every voxel holds the prior: the mixture of the point's class probabilities.

@@ -1,0 +1,224 @@
+"""Segments in the map: the mask stage's instances fused into persistent segments, and touch evidence kept
+per segment, apart from vision's capped Dirichlet.
+
+Association follows Voxblox++ (Grinvald et al., "Volumetric Instance-Aware Semantic Mapping and 3D Object
+Discovery", RA-L 2019) in spirit: every voxel carries a segment id and a confidence (grid attribute
+``segment``); each frame's instance masks reach voxels through the semantic update's pixel samples; a mask is
+given the segment most of its already-labelled voxels carry when that is at least ``MATCH_SHARE`` of them,
+else a new segment; a mask that also covers ``MERGE_SHARE`` of its labelled voxels with a second segment
+votes for merging the two, and ``MERGE_VOTES`` votes merge them (a union-find ``parent`` table, so no voxel
+is rewritten). Each voxel's label then follows ``fuse_label``: the same id raises its confidence, another
+lowers it, and at zero the voxel takes the new id.
+
+Touch: each drag is a record (its segment, contact point, radius and per-class log evidence, from
+``inference.touch``). A segment whose drags agree (``inference.touch.agreement``) gives every voxel of it the
+sum of its drags' evidence; a segment whose drags disagree, and voxels of no segment, get the evidence of the
+drags within their contact radius only (local). ``log_evidence`` gives the per-voxel sum that
+``fusion.query`` combines with vision (``inference.touch.segment_posterior``).
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from inference.touch import DISAGREE, agreement
+
+if TYPE_CHECKING:
+    from fusion.grid import SemanticMap
+
+MATCH_SHARE = 0.3
+"""A mask takes an existing segment that holds at least this share of its already-labelled voxels."""
+MERGE_SHARE = 0.25
+"""A mask that also covers this share of its labelled voxels with a second segment votes to merge them."""
+MERGE_VOTES = 3
+"""Votes (frames) after which two segments are merged."""
+MAX_CONFIDENCE = 10.0
+"""Cap of a voxel's label confidence, so a label seen long ago can still be replaced."""
+MIN_VOXELS = 5
+"""A frame's mask reaching fewer voxels than this starts no segment."""
+
+
+def fuse_label(stored: np.ndarray, confidence: np.ndarray, new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The label-fusion rule per voxel: (id, confidence) after a frame labels it ``new``. The same id (or
+    none yet) raises the confidence by one (up to ``MAX_CONFIDENCE``); another lowers it by one, and where it
+    reaches zero the voxel takes ``new`` with confidence one."""
+    same = (stored == new) | (stored == 0)
+    conf = np.where(same, np.minimum(confidence + 1.0, MAX_CONFIDENCE), confidence - 1.0)
+    switch = conf <= 0
+    ids = np.where(same | switch, new, stored)
+    return ids, np.where(switch, 1.0, conf)
+
+
+class Segments:
+    """The segment table of a map: union-find parents (id 0 = no segment), merge votes, and drag records."""
+
+    def __init__(self, k: int) -> None:
+        self.k = k
+        self.parent = np.zeros(1, dtype=np.int64)
+        self.votes: dict[tuple[int, int], int] = {}
+        self.drag_segment = np.zeros(0, dtype=np.int64)
+        self.drag_point = np.zeros((0, 3))
+        self.drag_radius = np.zeros(0)
+        self.drag_log_z = np.zeros((0, k))
+        self.drag_prior = np.zeros((0, k))
+        """Each drag's segment prior (the mean vision belief of its segment when it was made)."""
+
+    # -- identity ------------------------------------------------------------------------------------------
+
+    @property
+    def count(self) -> int:
+        """Segment ids handed out (1..count)."""
+        return len(self.parent) - 1
+
+    def new_ids(self, n: int) -> np.ndarray:
+        start = len(self.parent)
+        self.parent = np.concatenate([self.parent, np.arange(start, start + n, dtype=np.int64)])
+        return np.arange(start, start + n, dtype=np.int64)
+
+    def resolve(self, ids: np.ndarray) -> np.ndarray:
+        """The root segment of each id (merged segments share one)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        while True:
+            up = self.parent[ids]
+            if np.array_equal(up, ids):
+                return ids
+            ids = up
+
+    def merge(self, a: int, b: int) -> None:
+        ra, rb = (int(x) for x in self.resolve(np.array([a, b])))
+        if ra != rb:
+            self.parent[max(ra, rb)] = min(ra, rb)
+
+    # -- association ---------------------------------------------------------------------------------------
+
+    def associate(self, instance: np.ndarray, segment: np.ndarray) -> dict[int, int]:
+        """Frame instance id -> segment id, for voxels' frame instances (n,) and their current root
+        segments (n,; 0 = none); new segments are allocated and merge votes counted."""
+        out: dict[int, int] = {}
+        ids, total = np.unique(instance, return_counts=True)
+        labelled = segment > 0
+        pairs, overlap = np.unique(np.stack([instance[labelled], segment[labelled]]), axis=1, return_counts=True)
+        for m, n in zip(ids.tolist(), total.tolist()):
+            sel = pairs[0] == m
+            segs, counts = pairs[1][sel], overlap[sel]
+            seen = int(counts.sum())
+            if seen and counts.max() >= MATCH_SHARE * seen:
+                order = np.argsort(-counts, kind="stable")
+                best = int(segs[order[0]])
+                out[m] = best
+                for s, c in zip(segs[order[1:]].tolist(), counts[order[1:]].tolist()):
+                    if c >= MERGE_SHARE * seen:
+                        key = (min(best, s), max(best, s))
+                        self.votes[key] = self.votes.get(key, 0) + 1
+                        if self.votes[key] >= MERGE_VOTES:
+                            self.merge(*key)
+            elif n >= MIN_VOXELS:
+                out[m] = int(self.new_ids(1)[0])
+        return out
+
+    # -- touch -----------------------------------------------------------------------------------------------
+
+    def add_drag(self, segment: int, point: np.ndarray, radius: float, log_z: np.ndarray,
+                 prior: np.ndarray) -> None:
+        self.drag_segment = np.append(self.drag_segment, int(segment))
+        self.drag_point = np.vstack([self.drag_point, np.asarray(point, dtype=np.float64)[None]])
+        self.drag_radius = np.append(self.drag_radius, float(radius))
+        self.drag_log_z = np.vstack([self.drag_log_z, np.asarray(log_z, dtype=np.float64)[None]])
+        self.drag_prior = np.vstack([self.drag_prior, np.asarray(prior, dtype=np.float64)[None]])
+
+    def drags_of(self, segment: int) -> np.ndarray:
+        """Indices of the drags made on (the root of) ``segment``."""
+        if segment == 0 or not len(self.drag_segment):
+            return np.zeros(0, dtype=np.int64)
+        return np.flatnonzero(self.resolve(self.drag_segment) == self.resolve(np.array([segment]))[0])
+
+    def agrees(self, segment: int) -> bool:
+        """Whether the drags on ``segment`` share a class (``inference.touch.agreement`` >= ``DISAGREE``)."""
+        d = self.drags_of(segment)
+        return len(d) <= 1 or agreement(self.drag_prior[d[0]], self.drag_log_z[d]) >= DISAGREE
+
+    def segment_evidence(self) -> dict[int, np.ndarray]:
+        """Root segment -> summed drag log evidence, for the segments whose drags agree."""
+        out: dict[int, np.ndarray] = {}
+        roots = self.resolve(self.drag_segment) if len(self.drag_segment) else self.drag_segment
+        for s in np.unique(roots[roots > 0]).tolist():
+            if self.agrees(s):
+                out[s] = self.drag_log_z[roots == s].sum(axis=0)
+        return out
+
+    def log_evidence(self, segment: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(n, k) touch log evidence of voxels with root segments (n,) at world points (n, 3)."""
+        out = np.zeros((len(segment), self.k))
+        if not len(self.drag_segment):
+            return out
+        whole = self.segment_evidence()
+        for s, log_l in whole.items():
+            out[segment == s] += log_l
+        roots = self.resolve(self.drag_segment)
+        for d in np.flatnonzero([int(r) not in whole for r in roots]):
+            near = np.sum((points - self.drag_point[d]) ** 2, axis=1) <= self.drag_radius[d] ** 2
+            out[near] += self.drag_log_z[d]
+        return out
+
+    # -- storage ---------------------------------------------------------------------------------------------
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        votes = np.array([[a, b, n] for (a, b), n in self.votes.items()], dtype=np.int64).reshape(-1, 3)
+        return {"seg_parent": self.parent, "seg_votes": votes, "drag_segment": self.drag_segment,
+                "drag_point": self.drag_point, "drag_radius": self.drag_radius, "drag_log_z": self.drag_log_z,
+                "drag_prior": self.drag_prior}
+
+    @classmethod
+    def from_arrays(cls, k: int, arrays: dict[str, np.ndarray]) -> "Segments":
+        s = cls(k)
+        s.parent = np.asarray(arrays["seg_parent"], dtype=np.int64)
+        s.votes = {(int(a), int(b)): int(n) for a, b, n in np.asarray(arrays["seg_votes"]).reshape(-1, 3)}
+        s.drag_segment = np.asarray(arrays["drag_segment"], dtype=np.int64)
+        s.drag_point = np.asarray(arrays["drag_point"], dtype=np.float64).reshape(-1, 3)
+        s.drag_radius = np.asarray(arrays["drag_radius"], dtype=np.float64)
+        s.drag_log_z = np.asarray(arrays["drag_log_z"], dtype=np.float64).reshape(-1, k)
+        s.drag_prior = np.asarray(arrays["drag_prior"], dtype=np.float64).reshape(-1, k)
+        return s
+
+
+def integrate_instances(smap: "SemanticMap", rows: np.ndarray, instance: np.ndarray) -> int:
+    """Fuse one frame's instance ids of the semantic samples (grid rows (n,), negative = none; instance ids
+    (n,), 0 = none) into the voxels' segments; returns the voxels relabelled. Each voxel takes the instance
+    most of its samples carry."""
+    keep = (rows >= 0) & (instance > 0)
+    rows, instance = rows[keep].astype(np.int64), instance[keep].astype(np.int64)
+    if not len(rows):
+        return 0
+    keys, counts = np.unique(rows * 65536 + instance, return_counts=True)
+    vrow, vinst = keys // 65536, keys % 65536
+    order = np.lexsort((-counts, vrow))
+    first = order[np.r_[True, vrow[order][1:] != vrow[order][:-1]]]
+    vrow, vinst = vrow[first], vinst[first]
+    stored = smap.read_attribute("segment", vrow)
+    table = smap.segments
+    current = table.resolve(stored[:, 0].astype(np.int64))
+    mapping = table.associate(vinst, current)
+    lookup = np.zeros(int(vinst.max()) + 1, dtype=np.int64)
+    for m, s in mapping.items():
+        lookup[m] = s
+    new = lookup[vinst]
+    ok = new > 0
+    ids, conf = fuse_label(current[ok], stored[ok, 1], new[ok])
+    smap.write_attribute("segment", vrow[ok], np.stack([ids, conf], axis=1).astype(np.float32))
+    return int(ok.sum())
+
+
+def voxel_segments(smap: "SemanticMap") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(root segment (n,), flat index (n,), integer voxel (n, 3)) of every observed voxel with a segment."""
+    keys, buf = smap.active_blocks()
+    res = smap.settings.block_resolution
+    per = smap.voxels_per_block
+    flat = (buf[:, None] * per + np.arange(per)).ravel()
+    seg = smap.read_attribute("segment", flat)[:, 0].astype(np.int64)
+    weight = smap.read_attribute("weight", flat)[:, 0]
+    keep = (seg > 0) & (weight > 0)
+    idx = np.arange(per)
+    local = np.stack([idx % res, idx // res % res, idx // (res * res)], axis=1)
+    voxels = (keys[:, None, :].astype(np.int64) * res + local).reshape(-1, 3)
+    return smap.segments.resolve(seg[keep]), flat[keep], voxels[keep]
