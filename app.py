@@ -214,6 +214,7 @@ def cmd_query(a: argparse.Namespace) -> int:
     print(json.dumps({"point": a.point, "observed": observed, "label": names[int(r.label[0])] if observed else None,
                       "confidence": num(r.confidence[0]), "entropy": num(r.entropy[0]),
                       "friction_mean": num(r.friction_mean[0]), "friction_std": num(r.friction_std[0]),
+                      "segment": int(r.segment[0]) or None,
                       "probabilities": {n: num(p) for n, p in zip(names, r.probs[0])}}, indent=1))
     return 0
 
@@ -274,7 +275,7 @@ def cmd_demo(a: argparse.Namespace) -> int:
     res = run_demo(out, tuple(a.scenes), a.seed, a.threads,
                    progress=lambda name: Progress(f"{name:6s}", always=a.progress))
     print()
-    print("\n".join(demo_table(res["scenes"])) + f"; {res['seconds']:.0f} s; meshes and pictures in {out}/")
+    print("\n".join(demo_table(res["scenes"])) + f"\n{res['seconds']:.0f} s; meshes and pictures in {out}/")
     return 0
 
 

@@ -1,9 +1,11 @@
-"""The demo: the built-in scenes mapped with the bundled models, then touched where vision is wrong.
+"""The demo: the built-in scenes mapped with the bundled models, then touched like a robot.
 
-For each scene (``cone``, ``board``, ``ice``, with sensor noise): map it (``map_sequence``), export the
-vision-only mesh, drag friction probes (held-out measured data of the true material) over each object
-whose vision label is wrong, export the corrected mesh, and draw colour, vision-only and after-probes
-panels. ``run_demo`` returns the per-object rows that ``demo_table`` prints.
+For each scene (``cone``, ``board``, ``ice``, with sensor noise): map it (``map_sequence``; the mask model's
+instances become map segments), export the vision-only mesh, give every segment large enough a few short
+drags at random points of it (``fusion.robot``: chosen from the map, never from ground truth; each drag
+measures held-out data of the material actually under the contact), export the corrected mesh, and draw
+colour, vision-only and after-touch panels with the contacts marked. ``run_demo`` returns the per-object
+rows that ``demo_table`` prints.
 """
 from __future__ import annotations
 
@@ -15,60 +17,27 @@ from typing import Any
 
 import numpy as np
 
-from fusion.evaluation import label_accuracy
-from fusion.inputs import UNKNOWN_LABEL
-from fusion.mesh import SemanticMesh, recolor
+from fusion.mesh import recolor
 from fusion.outputs import TRUTH_TOLERANCE_VOXELS
 from fusion.pipeline import map_sequence
 from fusion.ply import write_ply
+from fusion.robot import DRAG_SAMPLES, score_objects, touch_segments
 from fusion.store import save_map
 from inference.library import MaterialLibrary, default_library
 from scenes.formats.files import atomic_write
 
 DEMO_SCENES = ("cone", "board", "ice")
 DEMO_VOXEL = 0.01
-DEMO_CONTACT_RADIUS = 0.05
-DEMO_CONTACT_SPACING = 0.04
-DEMO_DRAG_SAMPLES = 60
-"""One drag per contact: a contiguous held-out run of the true material (a 60-line block of the data)."""
-
-
-def _objects(mesh: SemanticMesh, truth_label: np.ndarray, truth_inst: np.ndarray, seq: Any) -> list[dict]:
-    """Per ground-truth object: its vertices' indices, true material, and the map's label and confidence."""
-    out = []
-    for inst in seq.instances:
-        sel = np.flatnonzero(truth_inst == inst["id"])
-        if len(sel) < 20:
-            continue
-        labels = mesh.properties["label"][sel]
-        known = labels[labels != UNKNOWN_LABEL]
-        if not len(known):
-            continue
-        top = int(np.bincount(known).argmax())
-        out.append({"id": inst["id"], "name": inst["name"], "true": inst["true_material"],
-                    "looks_like": inst["looks_like"], "vertices": sel, "label": top,
-                    "share": float(np.mean(labels == top)),
-                    "confidence": float(mesh.properties["confidence"][sel][labels == top].mean())})
-    return out
-
-
-def _contact_points(points: np.ndarray, spacing: float) -> np.ndarray:
-    """One contact per ``spacing`` cell over an object's surface points (the point nearest each cell's mean)."""
-    cells = np.floor(points / spacing).astype(np.int64)
-    _, inv = np.unique(cells, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    mean = np.zeros((inv.max() + 1, 3))
-    np.add.at(mean, inv, points)
-    mean /= np.bincount(inv)[:, None]
-    d = np.linalg.norm(points - mean[inv], axis=1)
-    order = np.lexsort((d, inv))
-    first = order[np.r_[True, inv[order][1:] != inv[order][:-1]]]
-    return points[first]
+CORRECTED = 0.9
+"""An object is corrected when at least this share of its vertices carries its true class."""
+KEPT = 0.95
+"""A correctly seen object is kept when at least this share of its vertices keeps its label."""
 
 
 def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, rng: np.random.Generator,
                progress: Callable[[int, int], None] | None = None) -> dict:
-    """Map, touch and draw one built-in scene into ``out``; returns its rows and label accuracies."""
+    """Map one built-in scene, touch it like a robot (``fusion.robot``), draw it into ``out``; returns its
+    per-object rows and label accuracies."""
     from fusion.render import mesh_panel, render_panels
     from scenes import make_scene
     from scenes.synthetic.groundtruth import friction_truth
@@ -76,43 +45,39 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
     seq = make_scene(name, noise=True)
     run = map_sequence(seq, segmenter=segmenter, library=library, voxel_size=DEMO_VOXEL, progress=progress)
     smap = run.map
-    tolerance = TRUTH_TOLERANCE_VOXELS * smap.settings.voxel_size
+    truth = seq.scene.closest
     before = smap.extract_mesh("class")
-    truth_label, truth_inst = run.truth.vertex_truth(before.vertices, tolerance)
-    objs = _objects(before, truth_label, truth_inst, seq)
     write_ply(out / f"{name}_vision.ply", before)
-    contacts_all, rows = [], []
-    for o in objs:
-        o["probes"], o["samples"] = 0, 0
-        if library.names[o["label"]] == o["true"]:
-            continue
-        contacts = _contact_points(before.vertices[o["vertices"]].astype(np.float64), DEMO_CONTACT_SPACING)
-        material = library.materials[library.index(o["true"])]
-        for c in contacts:
-            samples = friction_truth(material, rng, DEMO_DRAG_SAMPLES)[1]
-            r = smap.probe_point(c, samples, DEMO_CONTACT_RADIUS)
-            if r.hit:
-                o["probes"] += 1
-                o["samples"] += len(samples)
-                contacts_all.append(r.point)
+
+    def friction_at(point: np.ndarray, r: np.random.Generator) -> np.ndarray:
+        """The world's answer: consecutive held-out samples of the material actually under the contact."""
+        material = library.materials[int(truth(point[None])[0][0])]
+        return friction_truth(material, r, DRAG_SAMPLES)[1]
+
+    drags = touch_segments(smap, friction_at, rng)
     after = smap.extract_mesh("class")
-    truth_after, inst_after = run.truth.vertex_truth(after.vertices, tolerance)
-    objs_after = {o["id"]: o for o in _objects(after, truth_after, inst_after, seq)}
-    for o in objs:
-        a = objs_after.get(o["id"])
-        rows.append({"scene": name, "object": o["name"], "true": o["true"],
-                     "vision": library.names[o["label"]], "vision_p": o["confidence"],
-                     "after": library.names[a["label"]] if a else "-", "after_p": a["confidence"] if a else 0.0,
-                     "probes": o["probes"], "samples": o["samples"], "camouflaged": o["true"] != o["looks_like"]})
+    objects = {o["id"]: o for o in seq.instances}
+    rows = []
+    for r in score_objects(before, after, truth, drags, TRUTH_TOLERANCE_VOXELS * smap.settings.voxel_size):
+        o = objects.get(r["instance"])
+        if o is None:
+            continue
+        rows.append({"scene": name, "object": o["name"], "true": o["true_material"], "vertices": r["vertices"],
+                     "before": r["before"], "after": r["after"], "changed": r["changed"], "drags": r["drags"],
+                     "camouflaged": o["true_material"] != o["looks_like"]})
     write_ply(out / f"{name}_corrected.ply", after)
     save_map(smap, out / f"{name}_map.npz")
-    markers = np.array(contacts_all) if contacts_all else None
+    contacts = np.array([d["point"] for d in drags if d["hit"]]).reshape(-1, 3)
     render_panels([mesh_panel(recolor(before, "rgb", library.colors()), library, f"{name}: colour", "rgb"),
                    mesh_panel(before, library, f"{name}: vision only"),
-                   mesh_panel(after, library, f"{name}: after {len(contacts_all)} touch probes", markers=markers)],
+                   mesh_panel(after, library, f"{name}: after {len(contacts)} drags", markers=contacts)],
                   out / f"{name}.png")
-    return {"rows": rows, "accuracy_before": label_accuracy(before.properties["label"], truth_label),
-            "accuracy_after": label_accuracy(after.properties["label"], truth_after),
+    mat_b, _, dist_b = truth(before.vertices)
+    mat_a, _, dist_a = truth(after.vertices)
+    near_b, near_a = dist_b < 0.02, dist_a < 0.02
+    return {"rows": rows, "segments_touched": len({d["segment"] for d in drags}), "drags": len(drags),
+            "accuracy_before": float(np.mean(before.properties["label"][near_b] == mat_b[near_b])),
+            "accuracy_after": float(np.mean(after.properties["label"][near_a] == mat_a[near_a])),
             "frames": len(run.used)}
 
 
@@ -134,20 +99,27 @@ def run_demo(out: Path, scenes: tuple[str, ...] = DEMO_SCENES, seed: int = 0, th
 
 
 def demo_table(results: dict[str, dict]) -> list[str]:
-    """The before/after table of ``run_demo``'s scenes, line by line, with the accuracies and the tally."""
-    head = f"{'scene':6s} {'object':18s} {'true':12s} {'vision (p)':22s} {'after probes (p)':22s} probes"
+    """The before/after table of ``run_demo``'s scenes, line by line: per object the share of its vertices
+    with the true class before and after touch and the drags on it, then the totals."""
+    head = f"{'scene':6s} {'object':18s} {'true':12s} {'vision':>7s} {'after':>7s} {'drags':>5s}"
     lines = [head, "-" * len(head)]
     for name, res in results.items():
         for r in res["rows"]:
-            mark = " <- camouflaged" if r["camouflaged"] else ""
-            probes = f"{r['probes']} x {r['samples'] // max(r['probes'], 1)} samples" if r["probes"] else "-"
-            lines.append(f"{name:6s} {r['object'][:18]:18s} {r['true']:12s} {r['vision']:>12s} ({r['vision_p']:.2f})"
-                         f"        {r['after']:>12s} ({r['after_p']:.2f})        {probes}{mark}")
+            mark = "  <- camouflaged" if r["camouflaged"] else ""
+            lines.append(f"{name:6s} {r['object'][:18]:18s} {r['true']:12s} {r['before']:7.0%} {r['after']:7.0%} "
+                         f"{r['drags']:5d}{mark}")
+    rows = [r for res in results.values() for r in res["rows"]]
+    camo = [r for r in rows if r["camouflaged"]]
+    seen = [r for r in rows if not r["camouflaged"]]
+    fixed = sum(r["after"] >= CORRECTED for r in camo)
+    kept = sum(r["changed"] <= 1 - KEPT for r in seen)
+    drags = sum(res["drags"] for res in results.values())
+    segments = sum(res["segments_touched"] for res in results.values())
     lines.append("")
     for name, res in results.items():
         lines.append(f"{name:6s} mesh label accuracy: vision only {res['accuracy_before']:.1%}, "
-                     f"after probes {res['accuracy_after']:.1%}")
-    camo = [r for res in results.values() for r in res["rows"] if r["camouflaged"]]
-    fixed = sum(r["after"] == r["true"] for r in camo)
-    lines.append(f"\ncamouflaged objects corrected: {fixed}/{len(camo)}")
+                     f"after touch {res['accuracy_after']:.1%}")
+    lines.append(f"\ntotal: {drags} drags of {DRAG_SAMPLES} samples on {segments} segments; camouflaged objects "
+                 f"corrected: {fixed}/{len(camo)} (>= {CORRECTED:.0%} of vertices true); correctly seen objects "
+                 f"kept: {kept}/{len(seen)} (>= {KEPT:.0%} of vertices unchanged)")
     return lines

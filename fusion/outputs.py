@@ -18,6 +18,7 @@ from fusion.evaluation import label_accuracy
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import SemanticMesh, recolor
 from fusion.ply import write_ply
+from fusion.segments import segment_summary
 from fusion.store import save_map
 from scenes.formats.files import atomic_write
 
@@ -26,6 +27,8 @@ if TYPE_CHECKING:
     from fusion.pipeline import MapRun
     from inference.library import MaterialLibrary
 
+SUMMARY_MIN_VOXELS = 50
+"""summary.json lists the segments of at least this many observed voxels."""
 TRUTH_TOLERANCE_VOXELS = 3
 """A vertex takes a kept view's label where its depth agrees with that view's within this many voxels."""
 
@@ -57,7 +60,8 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
 
 def summary(run: "MapRun", mesh: SemanticMesh | None = None, export_seconds: float = 0.0) -> dict:
     """What ``summary.json`` holds: materials, frames used and skipped, voxels and vertices per material,
-    label accuracy against the recording's label images (when it has them), probes, timings, fps, and
+    label accuracy against the recording's label images (when it has them), the map's segments (id, voxels,
+    label, confidence, drags), probes, timings, fps, and
     what is known of the input and the settings."""
     smap = run.map
     mesh = smap.extract_mesh("class") if mesh is None else mesh
@@ -68,6 +72,7 @@ def summary(run: "MapRun", mesh: SemanticMesh | None = None, export_seconds: flo
         "voxels": {"allocated": smap.block_count() * smap.voxels_per_block, "by_material": voxel_counts(smap)},
         "vertices": {"total": int(len(mesh.vertices)), "by_material": vertex_counts(mesh, smap.library)},
         "label_accuracy": mesh_label_accuracy(run, mesh),
+        "segments": segment_summary(smap, SUMMARY_MIN_VOXELS),
         "tracked": run.tracked,
         "probes": run.probes,
         "timings_s": {k: round(v, 3) for k, v in secs.items()},

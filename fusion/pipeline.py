@@ -157,7 +157,9 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     """Map a recording: ``seq`` a ``scenes.Sequence`` or a folder (any layout ``scenes.read_any`` reads).
 
     ``segmenter``: "onnx" (the bundled models, ``threads`` onnxruntime threads each), "labels" (the
-    recording's label images), "none", or an object with ``predict(rgb)`` (``FrameSegmenter``).
+    recording's label images, and its ``instances/`` images as the mask stage), "none", or an object with
+    ``predict(rgb)`` (``FrameSegmenter``; one with ``predict_parts``, like ``segmentation.Segmenter``, also
+    gives the instance masks that become the map's segments).
     ``library`` (default: the shipped one), ``preset``, ``settings`` and keyword ``overrides`` of its fields
     (``voxel_size=0.02``) configure the map as ``SemanticMap`` does. ``progress(done, total)`` is called after
     every frame. ``checkpoint``: a folder for checkpoints every ``checkpoint_every`` frames (0: none);
@@ -260,13 +262,17 @@ def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, view: Model
         run.skipped.append({"frame": i, "reason": reason})
         return
     labels = None if frame.labels is None or remap is None else remap[frame.labels]
-    if model is not None:
+    instances = None
+    if callable(getattr(model, "predict_parts", None)):
+        parts = model.predict_parts(frame.color)
+        semantics, instances = parts.probs, parts.instance_image()
+    elif model is not None:
         semantics = model.predict(frame.color)
     elif run.segmenter == "labels":
         if frame.labels is None:
             run.skipped.append({"frame": i, "reason": "no labels image (--segmenter labels)"})
             return
-        semantics = labels
+        semantics, instances = labels, frame.instances
     else:
         semantics = None
     t2 = time.perf_counter()
@@ -284,7 +290,7 @@ def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, view: Model
                 return
     t3 = time.perf_counter()
     secs["tracking"] += t3 - t2
-    smap.integrate(frame.depth, frame.color, semantics, run.sequence.intrinsics, pose)
+    smap.integrate(frame.depth, frame.color, semantics, run.sequence.intrinsics, pose, instances=instances)
     if view is not None:
         view.integrated(i)
     secs["fusion"] += time.perf_counter() - t3

@@ -46,7 +46,7 @@ class QueryResult:
     friction_std: np.ndarray
     observed: np.ndarray
     segment: np.ndarray
-    """(n,) the map segment of the voxel nearest each point (0: none)."""
+    """(n,) the map segment of the nearest of the point's 8 voxels that has one (0: none has)."""
 
 
 def cells(smap: "SemanticMap", points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -132,7 +132,8 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
         var[t] = friction_variance(mix, a, kappa, b, gamma)
     probs = probs.astype(np.float32)
     label = probs.argmax(axis=1)
-    nearest = np.argmax(factors.prod(axis=2), axis=1)  # the corner voxel nearest each point
+    corner_seg = seg.reshape(n, 8)
+    nearest = np.argmax(factors.prod(axis=2) + (corner_seg > 0), axis=1)  # nearest corner with a segment
     return QueryResult(probs, label, probs[np.arange(n), label], entropy(probs).astype(np.float32),
                        mean.astype(np.float32), np.sqrt(var).astype(np.float32), observed,
-                       seg.reshape(n, 8)[np.arange(n), nearest])
+                       corner_seg[np.arange(n), nearest])

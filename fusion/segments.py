@@ -22,16 +22,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from inference.touch import DISAGREE, agreement
+from inference.dirichlet import class_probabilities
+from inference.touch import DISAGREE, agreement, segment_posterior
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
 
-MATCH_SHARE = 0.3
+MATCH_SHARE = 0.5
 """A mask takes an existing segment that holds at least this share of its already-labelled voxels."""
-MERGE_SHARE = 0.25
+MERGE_SHARE = 0.4
 """A mask that also covers this share of its labelled voxels with a second segment votes to merge them."""
-MERGE_VOTES = 3
+MERGE_VOTES = 5
 """Votes (frames) after which two segments are merged."""
 MAX_CONFIDENCE = 10.0
 """Cap of a voxel's label confidence, so a label seen long ago can still be replaced."""
@@ -222,3 +223,34 @@ def voxel_segments(smap: "SemanticMap") -> tuple[np.ndarray, np.ndarray, np.ndar
     local = np.stack([idx % res, idx // res % res, idx // (res * res)], axis=1)
     voxels = (keys[:, None, :].astype(np.int64) * res + local).reshape(-1, 3)
     return smap.segments.resolve(seg[keep]), flat[keep], voxels[keep]
+
+
+def voxel_beliefs(smap: "SemanticMap", seg: np.ndarray, flat: np.ndarray, voxels: np.ndarray) -> np.ndarray:
+    """(n, k) class posterior of voxels: vision (eq. 5) times their touch evidence, normalised."""
+    beta, _ = smap.read_beta(flat)
+    p = class_probabilities(beta.astype(np.float64))
+    if not len(smap.segments.drag_segment):
+        return p
+    return segment_posterior(p, smap.segments.log_evidence(seg, voxels * smap.settings.voxel_size))
+
+
+def segment_summary(smap: "SemanticMap", min_voxels: int = 1) -> list[dict]:
+    """Per segment of at least ``min_voxels`` observed voxels, largest first: id, voxels, the most common
+    label of its voxels and their mean confidence in it, its drags, and whether they agree."""
+    seg, flat, voxels = voxel_segments(smap)
+    if not len(seg):
+        return []
+    p = voxel_beliefs(smap, seg, flat, voxels)
+    label = p.argmax(axis=1)
+    ids, counts = np.unique(seg, return_counts=True)
+    out = []
+    for s, n in sorted(zip(ids.tolist(), counts.tolist()), key=lambda x: -x[1]):
+        if n < min_voxels:
+            continue
+        sel = seg == s
+        top = int(np.bincount(label[sel], minlength=smap.k).argmax())
+        drags = len(smap.segments.drags_of(s))
+        out.append({"id": s, "voxels": n, "label": smap.library.names[top],
+                    "confidence": round(float(p[sel, top].mean()), 4), "drags": drags,
+                    "drags_agree": bool(smap.segments.agrees(s)) if drags else None})
+    return out

@@ -30,6 +30,14 @@ class SegmentationParts:
     class_probs: np.ndarray
     probs: np.ndarray
 
+    def instance_image(self) -> np.ndarray:
+        """H×W uint16 instance id per pixel (1 + index of the smallest mask holding it; 0 = none), as the map's
+        segments take it."""
+        h, w = self.probs.shape[:2]
+        if not len(self.instances):
+            return np.zeros((h, w), dtype=np.uint16)
+        return (mask_regions(self.instances.masks, self.instances.boxes) + 1).astype(np.uint16)
+
 
 def check_image(rgb: object) -> np.ndarray:
     """``rgb`` as an H×W×3 uint8 array, or an ``InputError`` saying what it is instead."""

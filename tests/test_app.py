@@ -141,7 +141,9 @@ def test_tracking_without_poses_on_noise_free_room(tmp_path):
     (folder / "poses.txt").unlink()
     frame, (u, v) = 150, (160, 150)
     probes = tmp_path / "probes.json"
-    probes.write_text(json.dumps([{"pixel": [u, v], "frame": frame, "friction": [0.5, 0.52]}]))
+    seen_id = int(seq.frames[frame].instances[v, u])  # the probe measures the friction of what it touches
+    mu = next(o["friction"] for o in seq.instances if o["id"] == seen_id)
+    probes.write_text(json.dumps([{"pixel": [u, v], "frame": frame, "friction": [mu, mu + 0.01]}]))
     out = tmp_path / "out"
     assert run("process", folder, "--out", out, "--segmenter", "labels", "--voxel-size", "0.02",
                "--depth-max", "6", "--no-render", "--checkpoint-every", "0", "--probes", probes) == 0
@@ -164,16 +166,19 @@ def test_tracking_without_poses_on_noise_free_room(tmp_path):
     assert np.linalg.norm(hit[:3] - seen[:3]) <= 0.05
 
 
-def test_demo_corrects_the_ice_patch_and_draws_it(tmp_path, capsys):
-    assert run("demo", "--scenes", "ice", "--out", tmp_path) == 0
+def test_demo_touches_like_a_robot_and_corrects_the_board(tmp_path, capsys):
+    """A few short drags per segment, chosen from the map: the wooden board that looks like stone is
+    corrected, nothing vision got right is changed."""
+    assert run("demo", "--scenes", "board", "--out", tmp_path) == 0
     out = capsys.readouterr().out
-    assert "camouflaged objects corrected: 1/1" in out
-    report = json.loads((tmp_path / "demo.json").read_text())["ice"]
-    patch = next(r for r in report["rows"] if r["camouflaged"])
-    assert patch["vision"] == "flooring" and patch["after"] == "ice"
+    assert "camouflaged objects corrected: 1/1" in out and "correctly seen objects kept: 3/3" in out
+    report = json.loads((tmp_path / "demo.json").read_text())["board"]
+    board = next(r for r in report["rows"] if r["camouflaged"])
+    assert board["before"] < 0.1 and board["after"] >= 0.9 and 1 <= board["drags"] <= 3
+    assert report["drags"] <= 3 * report["segments_touched"]
     assert report["accuracy_after"] > report["accuracy_before"]
-    assert (tmp_path / "ice.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for name in ("ice_vision.ply", "ice_corrected.ply", "ice_map.npz"):
+    assert (tmp_path / "board.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("board_vision.ply", "board_corrected.ply", "board_map.npz"):
         assert (tmp_path / name).stat().st_size > 0
 
 

@@ -1,0 +1,89 @@
+"""Touch as a robot would: a few short drags per map segment, chosen from the map alone, then scored.
+
+``touch_segments`` decides from the map only (never from ground truth): every segment of at least
+``min_segment_voxels(smap)`` observed voxels gets ``DRAGS`` drags at random voxels of it within a voxel of
+the surface, each moved onto the surface by the probe. What each drag measures is the world's answer, given by ``friction_at(point, rng)``
+(for synthetic scenes: consecutive held-out samples of the true material at that point). ``score_objects``
+compares two meshes of the map with the scene's truth, per object: the share of its vertices with the true
+class, and the share whose label changed.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from fusion.segments import voxel_segments
+
+if TYPE_CHECKING:
+    from fusion.grid import SemanticMap
+    from fusion.mesh import SemanticMesh
+
+DRAGS = 3
+"""Drags per segment."""
+DRAG_SAMPLES = 20
+"""Consecutive friction samples per drag."""
+MIN_SEGMENT_SHARE = 0.005
+"""A segment is touched when it holds at least this share of the map's segmented voxels..."""
+MIN_SEGMENT_VOXELS = 200
+"""... and at least this many voxels."""
+
+
+def min_segment_voxels(smap: "SemanticMap") -> int:
+    """The size below which a segment is not worth touching, from the map: ``MIN_SEGMENT_SHARE`` of its
+    segmented voxels, at least ``MIN_SEGMENT_VOXELS``."""
+    seg, _, _ = voxel_segments(smap)
+    return max(MIN_SEGMENT_VOXELS, int(MIN_SEGMENT_SHARE * len(seg)))
+
+
+def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.random.Generator], np.ndarray],
+                   rng: np.random.Generator, drags: int = DRAGS) -> list[dict]:
+    """Drag every segment large enough (see the module docstring); returns one record per drag: segment,
+    contact point, the probe's mode and whether it hit."""
+    seg, flat, voxels = voxel_segments(smap)
+    ids, counts = np.unique(seg, return_counts=True)
+    size = min_segment_voxels(smap)
+    surface = np.abs(smap.read_attribute("tsdf", flat)[:, 0] * smap.settings.sdf_trunc) <= smap.settings.voxel_size
+    out = []
+    for s in ids[counts >= size].tolist():
+        candidates = voxels[(seg == s) & surface]
+        for v in candidates[rng.choice(len(candidates), size=min(drags, len(candidates)), replace=False)]:
+            point = v * smap.settings.voxel_size
+            r = smap.probe_point(point, friction_at(point, rng))
+            out.append({"segment": s, "point": r.point if r.hit else point, "hit": r.hit, "mode": r.mode,
+                        "probe_segment": r.segment})
+    return out
+
+
+def score_objects(before: "SemanticMesh", after: "SemanticMesh", truth: Any, drags: list[dict],
+                  tolerance: float) -> list[dict]:
+    """Per object of the scene: vertices, true material index, share of vertices with the true class before
+    and after, share whose label changed, drags whose contact lay on it. ``truth(points)`` gives (material,
+    instance, distance) of the nearest scene surface (``SyntheticScene.closest``); vertices farther than
+    ``tolerance`` from any surface are left out."""
+    rows = []
+    mat_b, inst_b, dist_b = truth(before.vertices)
+    mat_a, inst_a, dist_a = truth(after.vertices)
+    contacts = np.array([d["point"] for d in drags if d["hit"]]).reshape(-1, 3)
+    _, contact_inst, _ = truth(contacts) if len(contacts) else (None, np.zeros(0, dtype=np.int64), None)
+    for i in np.unique(inst_b[dist_b < tolerance]).tolist():
+        sel_b = (inst_b == i) & (dist_b < tolerance)
+        sel_a = (inst_a == i) & (dist_a < tolerance)
+        true = int(np.bincount(mat_b[sel_b]).argmax())
+        lb, la = before.properties["label"][sel_b], after.properties["label"][sel_a]
+        rows.append({"instance": int(i), "true": true, "vertices": int(sel_b.sum()),
+                     "before": float(np.mean(lb == true)), "after": float(np.mean(la == true)),
+                     "changed": _changed(before, after, sel_b), "drags": int(np.sum(contact_inst == i))})
+    return rows
+
+
+def _changed(before: "SemanticMesh", after: "SemanticMesh", sel: np.ndarray) -> float:
+    """Share of the selected vertices of ``before`` whose label differs at the same vertex of ``after`` (two
+    meshes of one map's geometry: the same vertices, perhaps in another order)."""
+    ob, oa = np.lexsort(before.vertices.T[::-1]), np.lexsort(after.vertices.T[::-1])
+    if not np.array_equal(before.vertices[ob], after.vertices[oa]):
+        raise ValueError("score_objects compares two meshes of the same geometry")
+    at = np.empty(len(ob), dtype=np.int64)
+    at[ob] = oa  # vertex i of before is vertex at[i] of after
+    return float(np.mean(before.properties["label"][sel] != after.properties["label"][at[sel]]))
