@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 MATCH_SHARE = 0.5
 """A mask takes an existing segment that holds at least this share of its already-labelled voxels."""
-MERGE_SHARE = 0.4
+MERGE_SHARE = 0.25
 """A mask that also covers this share of its labelled voxels with a second segment votes to merge them."""
 MERGE_VOTES = 5
 """Votes (frames) after which two segments are merged."""

@@ -11,13 +11,13 @@ Var(m | mu) = sigma^2 f(rho, n) with f = (1 + 2 sum_{l=1}^{n-1} (1 - l/n) rho^l)
 and E[s^2] = sigma^2 n (1 - f) / (n - 1). So (``drag_log_evidence``)
 
     m | j   ~ N(a_j, tau_j^2 + sigma_j^2 f)                            (mu integrated out, exact)
-    log s^2 | j ~ N(log E[s^2 | j], 2/nu),   nu = 1/f - 1             (s^2 ~ E[s^2] chi^2_nu / nu, whose log
-                                                                      has variance about 2/nu; 1/f is the
-                                                                      effective sample count of the drag)
+    log s^2 | j ~ N(log E[s^2 | j], 2/nu),  nu = (n - 1)(1 - rho^2)/(1 + rho^2)
+                                          (Bartlett: Var(s^2) = 2 sigma^4 / nu; the log's variance is then
+                                          about 2/nu: ``spread_dof``)
 
 and Z_j = p(m | j) p(log s^2 | j) (the Jacobian of the log is the same for every class). In log space a
-spread too small counts like one too large (the chi^2 density itself, with nu < 2 at rho = 0.8, grows
-without bound as s^2 -> 0 and would hand a smooth drag to the least variable class). Counting the n samples as independent (rho = 0: f = 1/n, nu = n - 1) makes a
+spread too small counts like one too large (a chi^2 density with nu < 2, as at rho = 0.8, grows without
+bound as s^2 -> 0 and would hand a smooth drag to the least variable class). Counting the n samples as independent (rho = 0: f = 1/n, nu = n - 1) makes a
 20-sample drag worth 20 measurements where, at the measured rho of 0.8, it is worth about 2.
 
 Drags at different spots of a segment are independent given its class, so a segment s with drags
@@ -48,6 +48,15 @@ def mean_variance_factor(rho: float, n: int) -> float:
     """f(rho, n) = Var(drag mean) / sigma^2 for a stationary AR(1) drag of n samples."""
     lag = np.arange(1, n)
     return float((1.0 + 2.0 * np.sum((1.0 - lag / n) * rho ** lag)) / n)
+
+
+def spread_dof(rho: float, n: int) -> float:
+    """nu, the degrees of freedom of a drag's sample variance: Var(s^2) ~ 2 sigma^4 (1 + rho^2) / (n (1 - rho^2))
+    for AR(1) (Bartlett), so nu = (n - 1) (1 - rho^2) / (1 + rho^2) (n - 1 for independent samples), at
+    least one half. Checked by simulation (tests/test_touch.py): right within 10% up to rho = 0.5; at the
+    measured rho = 0.83 and n = 20 it overstates the spread of log s^2 (0.57 against 0.34), so the spread
+    counts for less than it could: conservative."""
+    return max((n - 1) * (1.0 - rho * rho) / (1.0 + rho * rho), 0.5)
 
 
 def drag_statistics(psi: np.ndarray) -> tuple[float, float, int]:
@@ -107,7 +116,7 @@ def drag_log_evidence(psi: np.ndarray, model: TouchModel) -> np.ndarray:
     log_mean = -0.5 * np.log(2.0 * math.pi * v) - 0.5 * (m - model.a) ** 2 / v
     if n == 1:
         return log_mean
-    nu = max(1.0 / f - 1.0, 0.5)
+    nu = spread_dof(model.rho, n)
     expected = model.sigma2 * n * (1.0 - f) / (n - 1)  # E[s^2 | j]
     spread_var = 2.0 / nu
     log_spread = (-0.5 * math.log(2.0 * math.pi * spread_var)

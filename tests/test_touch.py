@@ -1,0 +1,244 @@
+"""Touch on segments: masks fused into persistent segments (association, label fusion, merging); the drag
+model against simulation; the segment update against exact enumeration and quadrature; touch evidence
+that later frames cannot wash out."""
+import itertools
+import math
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from fusion import SemanticMap
+from fusion.segments import MERGE_VOTES, fuse_label, voxel_segments
+from inference.library import default_library, heldout_samples
+from inference.touch import (TouchModel, agreement, drag_log_evidence, lag1_correlation, mean_variance_factor,
+                             segment_posterior, spread_dof)
+
+LIB = default_library()
+MODEL = TouchModel.from_library(LIB)
+
+
+def ar1(rng: np.random.Generator, n: int, mu: float, sigma: float, rho: float, size: int) -> np.ndarray:
+    """``size`` stationary AR(1) drags of ``n`` samples."""
+    x = np.empty((size, n))
+    x[:, 0] = rng.normal(0.0, sigma, size)
+    for t in range(1, n):
+        x[:, t] = rho * x[:, t - 1] + rng.normal(0.0, sigma * math.sqrt(1 - rho * rho), size)
+    return mu + x
+
+
+# -- the drag model --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("rho", [0.0, 0.5, 0.83])
+def test_mean_and_spread_of_a_correlated_drag_match_simulation(rho):
+    rng = np.random.default_rng(1)
+    n, sigma = 20, 0.05
+    drags = ar1(rng, n, 0.4, sigma, rho, 40000)
+    f = mean_variance_factor(rho, n)
+    assert np.var(drags.mean(axis=1)) / sigma ** 2 == pytest.approx(f, rel=0.03)
+    assert np.mean(drags.var(axis=1, ddof=1)) / sigma ** 2 == pytest.approx(n * (1 - f) / (n - 1), rel=0.03)
+    # log s^2 has the spread the model gives it (2 / nu, Bartlett's nu): close for weak correlation, and
+    # never narrower than simulated (a narrower model would overstate what a drag's spread says)
+    spread = np.var(np.log(drags.var(axis=1, ddof=1)))
+    if rho <= 0.5:
+        assert spread == pytest.approx(2 / spread_dof(rho, n), rel=0.15)
+    assert 2 / spread_dof(rho, n) >= 0.9 * spread
+
+
+def test_drag_correlation_is_estimated_from_the_fit_blocks_and_agrees_with_the_held_out():
+    held = lag1_correlation([r for m in LIB.materials if m.measured for r in heldout_samples(m.name)])
+    assert 0.6 < MODEL.rho < 0.95 and abs(MODEL.rho - held) < 0.05
+
+
+def test_the_mean_term_is_the_spot_mean_integrated_out():
+    """p(m | j) = integral of N(m; mu, sigma^2 f) N(mu; a, tau^2) d mu, by quadrature; one sample has no
+    spread term."""
+    mu = np.linspace(-1.0, 2.0, 300001)
+    dmu = mu[1] - mu[0]
+    for psi in ([0.31], [0.55], [0.9]):
+        got = drag_log_evidence(np.array(psi), MODEL)
+        f = mean_variance_factor(MODEL.rho, 1)
+        for j in range(LIB.k):
+            s2, t2 = MODEL.sigma2[j] * f, MODEL.tau2[j]
+            integrand = (np.exp(-0.5 * (psi[0] - mu) ** 2 / s2) / math.sqrt(2 * math.pi * s2)
+                         * np.exp(-0.5 * (mu - MODEL.a[j]) ** 2 / t2) / math.sqrt(2 * math.pi * t2))
+            assert got[j] == pytest.approx(math.log(integrand.sum() * dmu), abs=1e-6)
+
+
+def calibration_error(rho_model: float, rng: np.random.Generator, trials: int = 3000) -> float:
+    """Drags simulated from the model's own classes (spot means, AR(1) at the model's rho): the largest gap,
+    over bins of the predicted probability of the top class, between prediction and frequency."""
+    model = TouchModel(MODEL.a, MODEL.tau2, MODEL.sigma2, rho_model)
+    k = LIB.k
+    prior = np.full(k, 1.0 / k)
+    pred, hit = [], []
+    for _ in range(trials):
+        z = rng.integers(k)
+        log_l = np.zeros(k)
+        for _ in range(2):  # two drags at two spots
+            spot = rng.normal(MODEL.a[z], math.sqrt(MODEL.tau2[z]))
+            log_l += drag_log_evidence(ar1(rng, 20, spot, math.sqrt(MODEL.sigma2[z]), MODEL.rho, 1)[0], model)
+        q = segment_posterior(prior, log_l)
+        pred.append(q.max())
+        hit.append(q.argmax() == z)
+    pred, hit = np.array(pred), np.array(hit)
+    edges = np.quantile(pred, np.linspace(0, 1, 6))
+    gaps = [abs(pred[(pred >= lo) & (pred <= hi)].mean() - hit[(pred >= lo) & (pred <= hi)].mean())
+            for lo, hi in zip(edges[:-1], edges[1:])]
+    return max(gaps)
+
+
+def test_the_correlated_drag_model_is_calibrated_and_counting_samples_as_independent_is_not():
+    correlated = calibration_error(MODEL.rho, np.random.default_rng(3))
+    independent = calibration_error(0.0, np.random.default_rng(3))
+    assert correlated < 0.08, correlated
+    assert independent > correlated + 0.05, (independent, correlated)
+
+
+# -- the segment update -------------------------------------------------------------------------------------
+
+def test_agreement_equals_exact_enumeration_of_class_assignments():
+    rng = np.random.default_rng(4)
+    k, m = 4, 3
+    prior = rng.dirichlet(np.ones(k))
+    log_z = rng.normal(0, 3, (m, k))
+    shared = sum(prior[j] * math.exp(log_z[:, j].sum()) for j in range(k))
+    separate = sum(math.prod(prior[z] * math.exp(log_z[d, z]) for d, z in enumerate(zs))
+                   for zs in itertools.product(range(k), repeat=m))  # every assignment of a class per drag
+    assert agreement(prior, log_z) == pytest.approx(math.log(shared / separate), abs=1e-9)
+    assert agreement(prior, log_z[:1]) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_segment_posterior_is_bayes_rule_over_the_shared_class():
+    rng = np.random.default_rng(5)
+    p = rng.dirichlet(np.ones(LIB.k), size=7)
+    drags = [0.2 + 0.01 * np.sin(np.arange(20)), 0.21 + 0.01 * np.cos(np.arange(20))]
+    log_l = sum(drag_log_evidence(d, MODEL) for d in drags)
+    q = segment_posterior(p, log_l)
+    expect = p * np.exp(log_l - log_l.max())
+    np.testing.assert_allclose(q, expect / expect.sum(axis=1, keepdims=True), rtol=1e-9)
+    assert (q.argmax(axis=1) == LIB.index("ice")).all()
+
+
+def test_label_fusion_rule():
+    ids, conf = fuse_label(np.array([0, 3, 3, 3]), np.array([0.0, 2.0, 1.0, 10.0]), np.array([5, 3, 4, 4]))
+    assert ids.tolist() == [5, 3, 4, 3] and conf.tolist() == [1.0, 3.0, 1.0, 9.0]
+
+
+# -- segments in the map -------------------------------------------------------------------------------------
+
+@lru_cache(maxsize=None)
+def board(frames: int = 12):
+    from scenes import make_scene
+
+    seq = make_scene("board", noise=False, frames=frames, width=160, height=120)
+    return seq, tuple(seq.frames)
+
+
+def world_x(frame, intr) -> np.ndarray:
+    v, u = np.mgrid[:intr.height, :intr.width]
+    z = frame.depth
+    pc = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], -1)
+    return pc @ frame.pose[:3, :3].T[:, 0] + frame.pose[0, 3]
+
+
+def object_segments(m: SemanticMap, seq) -> dict[int, np.ndarray]:
+    """Ground-truth object -> the root segments of the mesh vertices on it."""
+    mesh = m.extract_mesh()
+    _, inst, dist = seq.scene.closest(mesh.vertices)
+    near = dist < 0.02
+    return {int(i): mesh.properties["segment"][near & (inst == i)] for i in np.unique(inst[near])}
+
+
+def test_each_object_becomes_one_segment_of_its_own():
+    seq, frames = board()
+    m = SemanticMap(LIB, voxel_size=0.02)
+    for f in frames:
+        m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose, instances=f.instances)
+    main = {}
+    for obj, segs in object_segments(m, seq).items():
+        top = np.bincount(segs).argmax()
+        assert top > 0 and np.mean(segs == top) >= 0.9, obj
+        main[obj] = top
+    assert len(set(main.values())) == len(main)  # no two objects share a segment
+
+
+def test_masks_that_keep_covering_two_segments_merge_them():
+    """The board's mask is split in two (by world x) for six frames, so each half's voxels hold their own
+    segment with confidence; then the whole board's masks cover both, each votes for merging them, and
+    MERGE_VOTES votes merge them before the halves' voxels would have been relabelled one by one."""
+    seq, frames = board(6 + MERGE_VOTES)
+    wood = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    m = SemanticMap(LIB, voxel_size=0.02, pixel_stride=1)  # every voxel sampled in every frame
+    for i, f in enumerate(frames):
+        inst = f.instances.astype(np.int64)
+        if i < 6:
+            inst[(inst == wood) & (world_x(f, seq.intrinsics) > 0.0)] = 99
+        m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose, instances=inst)
+        if i == 5:
+            split = np.unique(object_segments(m, seq)[wood])
+            assert len(split[split > 0]) >= 2
+    merged = [(i, int(p)) for i, p in enumerate(m.segments.parent) if int(p) != i]
+    assert len(merged) == 1
+    segs = object_segments(m, seq)[wood]
+    assert np.mean(segs == np.bincount(segs).argmax()) >= 0.85  # the rest: the floor's, at the board's rim
+
+
+# -- touch that corrects segments and persists ----------------------------------------------------------------
+
+def camouflaged_board(m: SemanticMap, frames, seq, repeat: int = 1) -> None:
+    """The board's label images say rocks (how the camera is fooled)."""
+    wood, rocks = LIB.index("wood"), LIB.index("rocks")
+    for f in list(frames) * repeat:
+        labels = f.labels.copy()
+        labels[labels == wood] = rocks
+        m.integrate(f.depth, f.color, labels, seq.intrinsics, f.pose, instances=f.instances)
+
+
+def board_share(m: SemanticMap, seq, name: str) -> float:
+    mesh = m.extract_mesh()
+    mat, inst, dist = seq.scene.closest(mesh.vertices)
+    wood = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    sel = (inst == wood) & (dist < 0.02)
+    return float(np.mean(mesh.properties["label"][sel] == LIB.index(name)))
+
+
+def test_three_drags_correct_the_whole_board_and_later_frames_do_not_wash_it_out():
+    seq, frames = board()
+    m = SemanticMap(LIB, voxel_size=0.02)
+    camouflaged_board(m, frames, seq)
+    assert board_share(m, seq, "rocks") > 0.9
+    seg, flat, voxels = voxel_segments(m)
+    wood_id = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    on_board = object_segments(m, seq)[wood_id]
+    segment = int(np.bincount(on_board).argmax())
+    rng = np.random.default_rng(0)
+    runs = [r for r in heldout_samples("wood") if len(r) >= 20]
+    candidates = voxels[seg == segment]
+    for v in candidates[rng.choice(len(candidates), 3, replace=False)]:
+        r = m.probe_point(v * 0.02, runs[int(rng.integers(len(runs)))][:20])
+        assert r.hit and r.segment == segment and r.mode == "segment"
+    assert board_share(m, seq, "wood") >= 0.9
+    camouflaged_board(m, frames[:1], seq, repeat=50)  # 50 more frames of the same view, still fooled
+    assert board_share(m, seq, "wood") >= 0.9
+
+
+def test_drags_that_disagree_fall_back_to_their_contacts():
+    seq, frames = board()
+    m = SemanticMap(LIB, voxel_size=0.02)
+    camouflaged_board(m, frames, seq)
+    seg, _, voxels = voxel_segments(m)
+    wood_id = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    segment = int(np.bincount(object_segments(m, seq)[wood_id]).argmax())
+    candidates = voxels[seg == segment]
+    ice = [r for r in heldout_samples("ice") if len(r) >= 20][0][:20]
+    wood = [r for r in heldout_samples("wood") if len(r) >= 20][0][:20]
+    first = m.probe_point(candidates[0] * 0.02, wood)
+    apart = candidates[np.argmin(np.abs(np.linalg.norm(candidates - candidates[0], axis=1) - 5))]  # 10 cm
+    second = m.probe_point(apart * 0.02, ice)
+    assert second.segment == segment
+    assert first.mode == "segment" and second.mode == "local: the segment's drags disagree"
+    assert not m.segments.agrees(segment)
+    assert board_share(m, seq, "wood") < 0.5  # neither drag speaks for the whole board now
+    q = m.query(np.array([second.point]))
+    assert q.label[0] == LIB.index("ice")  # but each still speaks for its own contact
