@@ -5,8 +5,8 @@ Association follows Voxblox++ (Grinvald et al., "Volumetric Instance-Aware Seman
 Discovery", RA-L 2019) in spirit: every voxel carries a segment id and a confidence (grid attribute
 ``segment``); each frame's instance masks reach voxels through the semantic update's pixel samples; a mask is
 given the segment most of its already-labelled voxels carry when that is at least ``MATCH_SHARE`` of them,
-else a new segment; a mask that also covers ``MERGE_SHARE`` of its labelled voxels with a second segment
-votes for merging the two, and ``MERGE_VOTES`` votes merge them (a union-find ``parent`` table, so no voxel
+else a new segment; a mask that covers ``MERGE_SHARE`` of the voxels in view of both its segment and a
+second one votes for merging the two, and ``MERGE_VOTES`` votes merge them (a union-find ``parent`` table, so no voxel
 is rewritten). Each voxel's label then follows ``fuse_label``: the same id raises its confidence, another
 lowers it, and at zero the voxel takes the new id.
 
@@ -30,8 +30,9 @@ if TYPE_CHECKING:
 
 MATCH_SHARE = 0.5
 """A mask takes an existing segment that holds at least this share of its already-labelled voxels."""
-MERGE_SHARE = 0.25
-"""A mask that also covers this share of its labelled voxels with a second segment votes to merge them."""
+MERGE_SHARE = 0.5
+"""A mask that covers this share of the voxels in view of each of two segments votes to merge them (a mask
+that only spills onto a neighbour covers a sliver of it)."""
 MERGE_VOTES = 5
 """Votes (frames) after which two segments are merged."""
 MAX_CONFIDENCE = 10.0
@@ -100,6 +101,7 @@ class Segments:
         ids, total = np.unique(instance, return_counts=True)
         labelled = segment > 0
         pairs, overlap = np.unique(np.stack([instance[labelled], segment[labelled]]), axis=1, return_counts=True)
+        in_view = dict(zip(*(x.tolist() for x in np.unique(segment[labelled], return_counts=True))))
         for m, n in zip(ids.tolist(), total.tolist()):
             sel = pairs[0] == m
             segs, counts = pairs[1][sel], overlap[sel]
@@ -108,8 +110,10 @@ class Segments:
                 order = np.argsort(-counts, kind="stable")
                 best = int(segs[order[0]])
                 out[m] = best
+                if counts[order[0]] < MERGE_SHARE * in_view[best]:
+                    continue
                 for s, c in zip(segs[order[1:]].tolist(), counts[order[1:]].tolist()):
-                    if c >= MERGE_SHARE * seen:
+                    if c >= MERGE_SHARE * in_view[s]:
                         key = (min(best, s), max(best, s))
                         self.votes[key] = self.votes.get(key, 0) + 1
                         if self.votes[key] >= MERGE_VOTES:

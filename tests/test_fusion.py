@@ -23,7 +23,7 @@ from inference.dirichlet import class_probabilities
 from inference.normal_gamma import friction_mean, friction_variance
 from inference.errors import InputError
 from inference.touch import drag_log_evidence, segment_posterior
-from inference.library import default_library
+from inference.library import default_library, heldout_samples
 from scenes import make_scene
 from helpers import canonical, voxel_table
 
@@ -298,30 +298,30 @@ def test_pixel_probe_hits_surface_and_updates_only_contact_voxels_as_bmm_says():
         np.testing.assert_allclose(r.probs_after, r.weights @ segment_posterior(vision, log_l), rtol=1e-5)
 
 
-def test_probe_moves_camouflaged_cone_towards_its_true_material():
-    """The cone is hard rubber that looks like concrete. With per-pixel labels 75% concrete, 20% hard rubber
-    and 5% anything (the probe benchmark's setting), a 20-sample drag at hard rubber's friction moves the
-    contact towards hard rubber; one drag does not flip it (the two classes' friction overlaps)."""
+def test_a_drag_flips_the_contact_of_an_object_vision_gets_wrong():
+    """The crate is plywood; here its label images say rocks 75% of the time, plywood 20% and anything 5%.
+    One held-out plywood drag of 20 samples flips its contact (no segments: the drag speaks for the contact
+    only); plywood's friction is lower and steadier than rock's, so friction separates them."""
     seq, frames = sequence()
-    hr, cc = LIB.index("hard_rubber"), LIB.index("concrete")
+    pw, rk = LIB.index("plywood"), LIB.index("rocks")
 
     def camouflaged(i, frame):
         rng = np.random.default_rng([7, i])
         lab = frame.labels.copy()
-        cone, u = lab == hr, rng.random(lab.shape)
-        lab[cone & (u < 0.75)] = cc
-        other = cone & (u >= 0.95)
+        crate, u = lab == pw, rng.random(lab.shape)
+        lab[crate & (u < 0.75)] = rk
+        other = crate & (u >= 0.95)
         lab[other] = rng.integers(0, LIB.k, other.sum())
         return lab
 
     m = build(camouflaged)
-    cone = np.array(next(x["probe_point"] for x in seq.instances if x["true_material"] == "hard_rubber"))
-    seen = m.query(cone).probs[0, hr]
-    r = m.probe_point(cone, LIB.materials[hr].friction.mean + 0.03 * np.sin(np.arange(20) / 3))
+    crate = np.array(next(x["probe_point"] for x in seq.instances if x["true_material"] == "plywood"))
+    assert m.query(crate).label[0] == rk
+    drag = next(r for r in heldout_samples("plywood") if len(r) >= 20)[:20]
+    r = m.probe_point(crate, drag)
     assert r.hit, r.reason
-    assert r.label_before == cc
-    assert r.probs_after[hr] > r.probs_before[hr] and r.probs_after[cc] < r.probs_before[cc]
-    assert m.query(cone).probs[0, hr] > seen
+    assert r.label_before == rk and r.label_after == pw and r.mode == "local: no segment"
+    assert m.query(crate).label[0] == pw
 
 
 def test_pixel_probes_touch_the_surface_of_the_extracted_mesh():
