@@ -269,25 +269,29 @@ def _touch(smap: "SemanticMap", point: np.ndarray, samples: np.ndarray, radius: 
     labelled = seg[seg > 0]
     segment = int(np.bincount(labelled).argmax()) if len(labelled) else 0
     centres = voxels * smap.settings.voxel_size
-    before = w @ segment_posterior(vision, table.log_evidence(seg, centres))
-    prior = segment_vision(smap, segment) if segment else w @ vision
-    table.add_drag(segment, point, radius, drag_log_evidence(samples, smap.touch_model), prior)
+    looks = vision.argmax(axis=1)
+    before = w @ segment_posterior(vision, table.log_evidence(seg, looks, centres))
+    look = int(np.argmax(w @ vision))
+    prior = segment_vision(smap, segment, look) if segment else w @ vision
+    table.add_drag(segment, look, point, radius, drag_log_evidence(samples, smap.touch_model), prior)
     # The surface's friction at the contact: the seed's update (eq. 7-13 as corrected) of the contact voxels'
     # Normal-Gamma. Its Dirichlet is not written: touch speaks for the class through the drag records,
     # apart from vision's capped evidence, so later frames cannot wash it out.
     _, *new_ng = bmm_update_sequence(beta, *smap.ng.read(flat, voxels), samples)
     smap.ng.write(flat, voxels, tuple(new_ng))
-    after = w @ segment_posterior(vision, table.log_evidence(seg, centres))
-    mode = ("segment" if table.agrees(segment) else "local: the segment's drags disagree") if segment \
+    after = w @ segment_posterior(vision, table.log_evidence(seg, looks, centres))
+    mode = ("segment" if table.agrees(segment, look) else "local: the segment's drags disagree") if segment \
         else "local: no segment"
     return ProbeResult(True, "", point, normal, distance, samples, voxels, w, before, after, segment, mode)
 
 
-def segment_vision(smap: "SemanticMap", segment: int) -> np.ndarray:
-    """(k,) mean vision class belief (eq. 5) of the voxels of ``segment``."""
+def segment_vision(smap: "SemanticMap", segment: int, look: int) -> np.ndarray:
+    """(k,) mean vision class belief (eq. 5) of the voxels of ``segment`` that vision sees as ``look``."""
     seg, flat, _ = voxel_segments(smap)
     beta, _ = smap.read_beta(flat[seg == segment])
-    return class_probabilities(beta.astype(np.float64)).mean(axis=0)
+    p = class_probabilities(beta.astype(np.float64))
+    same = p.argmax(axis=1) == look
+    return (p[same] if same.any() else p).mean(axis=0)
 
 
 def apply_probe(smap: "SemanticMap", spec: dict, pose: np.ndarray | None = None,

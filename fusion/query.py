@@ -114,8 +114,9 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
                                 .astype(np.int64) * (flat.reshape(-1) >= 0))
     if len(smap.segments.drag_segment):
         # Touch evidence (fusion.segments) turns each corner's vision belief into its posterior.
-        log_l = smap.segments.log_evidence(seg, voxels.reshape(-1, 3) * smap.settings.voxel_size)
-        p_c = segment_posterior(p_c.reshape(-1, k), log_l).reshape(n, 8, k)
+        flat_p = p_c.reshape(-1, k)
+        log_l = smap.segments.log_evidence(seg, flat_p.argmax(axis=1), voxels.reshape(-1, 3) * smap.settings.voxel_size)
+        p_c = segment_posterior(flat_p, log_l).reshape(n, 8, k)
     probs = np.einsum("nc,nck->nk", w, p_c)
     # Points whose corners all hold the prior Normal-Gamma have a k-component mixture; the others the full
     # 8k-component one.

@@ -10,10 +10,12 @@ second one votes for merging the two, and ``MERGE_VOTES`` votes merge them (a un
 is rewritten). Each voxel's label then follows ``fuse_label``: the same id raises its confidence, another
 lowers it, and at zero the voxel takes the new id.
 
-Touch: each drag is a record (its segment, contact point, radius and per-class log evidence, from
-``inference.touch``). A segment whose drags agree (``inference.touch.agreement``) gives every voxel of it the
-sum of its drags' evidence; a segment whose drags disagree, and voxels of no segment, get the evidence of the
-drags within their contact radius only (local). ``log_evidence`` gives the per-voxel sum that
+Touch: each drag is a record (its segment, the class vision sees at the contact, contact point, radius and
+per-class log evidence, from ``inference.touch``). A touched surface is a segment's voxels that vision sees
+as the contact's class (a segment from an undersegmenting mask can span objects of different looks; the
+drag speaks for the part that looks like what it touched). A surface whose drags agree
+(``inference.touch.agreement``) gives every voxel of it the sum of its drags' evidence; a surface whose drags
+disagree, and voxels of no segment, get the evidence of the drags within their contact radius only (local). ``log_evidence`` gives the per-voxel sum that
 ``fusion.query`` combines with vision (``inference.touch.segment_posterior``).
 """
 from __future__ import annotations
@@ -41,6 +43,16 @@ MIN_VOXELS = 5
 """A frame's mask reaching fewer voxels than this starts no segment."""
 
 
+LOOKS = 256
+"""Surface keys: segment * LOOKS + the vision class (k <= 255)."""
+
+
+def surface_key(segment: np.ndarray, look: np.ndarray) -> np.ndarray:
+    """The surface a voxel belongs to for touch: its segment and the class vision sees there (0: no segment)."""
+    segment = np.asarray(segment, dtype=np.int64)
+    return np.where(segment > 0, segment * LOOKS + np.asarray(look, dtype=np.int64), 0)
+
+
 def fuse_label(stored: np.ndarray, confidence: np.ndarray, new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The label-fusion rule per voxel: (id, confidence) after a frame labels it ``new``. The same id (or
     none yet) raises the confidence by one (up to ``MAX_CONFIDENCE``); another lowers it by one, and where it
@@ -60,6 +72,7 @@ class Segments:
         self.parent = np.zeros(1, dtype=np.int64)
         self.votes: dict[tuple[int, int], int] = {}
         self.drag_segment = np.zeros(0, dtype=np.int64)
+        self.drag_look = np.zeros(0, dtype=np.int64)
         self.drag_point = np.zeros((0, 3))
         self.drag_radius = np.zeros(0)
         self.drag_log_z = np.zeros((0, k))
@@ -124,44 +137,58 @@ class Segments:
 
     # -- touch -----------------------------------------------------------------------------------------------
 
-    def add_drag(self, segment: int, point: np.ndarray, radius: float, log_z: np.ndarray,
+    def add_drag(self, segment: int, look: int, point: np.ndarray, radius: float, log_z: np.ndarray,
                  prior: np.ndarray) -> None:
+        """Record a drag on ``segment`` where vision sees class ``look``, with its evidence and the prior its
+        agreement test uses."""
         self.drag_segment = np.append(self.drag_segment, int(segment))
+        self.drag_look = np.append(self.drag_look, int(look))
         self.drag_point = np.vstack([self.drag_point, np.asarray(point, dtype=np.float64)[None]])
         self.drag_radius = np.append(self.drag_radius, float(radius))
         self.drag_log_z = np.vstack([self.drag_log_z, np.asarray(log_z, dtype=np.float64)[None]])
         self.drag_prior = np.vstack([self.drag_prior, np.asarray(prior, dtype=np.float64)[None]])
 
-    def drags_of(self, segment: int) -> np.ndarray:
-        """Indices of the drags made on (the root of) ``segment``."""
+    def _drag_surfaces(self) -> np.ndarray:
+        """Each drag's surface key (``surface_key`` of its root segment and look; 0 where no segment)."""
+        return surface_key(self.resolve(self.drag_segment), self.drag_look)
+
+    def drags_of(self, segment: int, look: int | None = None) -> np.ndarray:
+        """Indices of the drags made on (the root of) ``segment`` (where vision sees ``look``, if given)."""
         if segment == 0 or not len(self.drag_segment):
             return np.zeros(0, dtype=np.int64)
-        return np.flatnonzero(self.resolve(self.drag_segment) == self.resolve(np.array([segment]))[0])
+        same = self.resolve(self.drag_segment) == self.resolve(np.array([segment]))[0]
+        return np.flatnonzero(same if look is None else same & (self.drag_look == look))
 
-    def agrees(self, segment: int) -> bool:
-        """Whether the drags on ``segment`` share a class (``inference.touch.agreement`` >= ``DISAGREE``)."""
-        d = self.drags_of(segment)
+    def agrees(self, segment: int, look: int | None = None) -> bool:
+        """Whether the drags on the surface (``segment``, ``look``) share a class
+        (``inference.touch.agreement`` >= ``DISAGREE``); with no ``look``, whether every surface's do."""
+        if look is None:
+            return all(self.agrees(segment, int(c)) for c in np.unique(self.drag_look[self.drags_of(segment)]))
+        d = self.drags_of(segment, look)
         return len(d) <= 1 or agreement(self.drag_prior[d[0]], self.drag_log_z[d]) >= DISAGREE
 
-    def segment_evidence(self) -> dict[int, np.ndarray]:
-        """Root segment -> summed drag log evidence, for the segments whose drags agree."""
+    def surface_evidence(self) -> dict[int, np.ndarray]:
+        """Surface key -> summed drag log evidence, for the surfaces whose drags agree."""
         out: dict[int, np.ndarray] = {}
-        roots = self.resolve(self.drag_segment) if len(self.drag_segment) else self.drag_segment
-        for s in np.unique(roots[roots > 0]).tolist():
-            if self.agrees(s):
-                out[s] = self.drag_log_z[roots == s].sum(axis=0)
+        if not len(self.drag_segment):
+            return out
+        keys = self._drag_surfaces()
+        for key in np.unique(keys[keys > 0]).tolist():
+            if self.agrees(key // LOOKS, key % LOOKS):
+                out[key] = self.drag_log_z[keys == key].sum(axis=0)
         return out
 
-    def log_evidence(self, segment: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """(n, k) touch log evidence of voxels with root segments (n,) at world points (n, 3)."""
+    def log_evidence(self, segment: np.ndarray, look: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(n, k) touch log evidence of voxels with root segments (n,) whose vision sees classes ``look`` (n,),
+        at world points (n, 3)."""
         out = np.zeros((len(segment), self.k))
         if not len(self.drag_segment):
             return out
-        whole = self.segment_evidence()
-        for s, log_l in whole.items():
-            out[segment == s] += log_l
-        roots = self.resolve(self.drag_segment)
-        for d in np.flatnonzero([int(r) not in whole for r in roots]):
+        whole = self.surface_evidence()
+        keys = surface_key(segment, look)
+        for key, log_l in whole.items():
+            out[keys == key] += log_l
+        for d in np.flatnonzero([int(key) not in whole for key in self._drag_surfaces()]):
             near = np.sum((points - self.drag_point[d]) ** 2, axis=1) <= self.drag_radius[d] ** 2
             out[near] += self.drag_log_z[d]
         return out
@@ -171,6 +198,7 @@ class Segments:
     def to_arrays(self) -> dict[str, np.ndarray]:
         votes = np.array([[a, b, n] for (a, b), n in self.votes.items()], dtype=np.int64).reshape(-1, 3)
         return {"seg_parent": self.parent, "seg_votes": votes, "drag_segment": self.drag_segment,
+                "drag_look": self.drag_look,
                 "drag_point": self.drag_point, "drag_radius": self.drag_radius, "drag_log_z": self.drag_log_z,
                 "drag_prior": self.drag_prior}
 
@@ -180,6 +208,7 @@ class Segments:
         s.parent = np.asarray(arrays["seg_parent"], dtype=np.int64)
         s.votes = {(int(a), int(b)): int(n) for a, b, n in np.asarray(arrays["seg_votes"]).reshape(-1, 3)}
         s.drag_segment = np.asarray(arrays["drag_segment"], dtype=np.int64)
+        s.drag_look = np.asarray(arrays["drag_look"], dtype=np.int64)
         s.drag_point = np.asarray(arrays["drag_point"], dtype=np.float64).reshape(-1, 3)
         s.drag_radius = np.asarray(arrays["drag_radius"], dtype=np.float64)
         s.drag_log_z = np.asarray(arrays["drag_log_z"], dtype=np.float64).reshape(-1, k)
@@ -235,7 +264,7 @@ def voxel_beliefs(smap: "SemanticMap", seg: np.ndarray, flat: np.ndarray, voxels
     p = class_probabilities(beta.astype(np.float64))
     if not len(smap.segments.drag_segment):
         return p
-    return segment_posterior(p, smap.segments.log_evidence(seg, voxels * smap.settings.voxel_size))
+    return segment_posterior(p, smap.segments.log_evidence(seg, p.argmax(axis=1), voxels * smap.settings.voxel_size))
 
 
 def segment_summary(smap: "SemanticMap", min_voxels: int = 1) -> list[dict]:

@@ -39,6 +39,7 @@ FORMAT = "touchmap-map"
 FORMAT_VERSION = 2
 """2: voxel segments (grid attribute ``segment``) and the segment table with the drag records."""
 SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)), "drag_segment": ("<i8", (None,)),
+                  "drag_look": ("<i8", (None,)),
                   "drag_point": ("<f8", (None, 3)), "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
                   "drag_prior": ("<f8", (None, "k"))}
 _BITS = "little"
@@ -199,7 +200,7 @@ def _segments(npz: Any, k: int, where: str) -> Segments:
     if len(parent) == 0 or parent[0] != 0 or (parent < 0).any() or (parent > np.arange(len(parent))).any():
         raise InputError(f"{where}: the segment table is damaged")
     if ((arrays["drag_segment"] < 0) | (arrays["drag_segment"] >= len(parent))).any() or len(
-            {len(arrays[n]) for n in ("drag_segment", "drag_point", "drag_radius", "drag_log_z", "drag_prior")}) > 1:
+            {len(arrays[n]) for n in ("drag_segment", "drag_look", "drag_point", "drag_radius", "drag_log_z", "drag_prior")}) > 1:
         raise InputError(f"{where}: the drag records are damaged")
     for name in ("drag_point", "drag_radius", "drag_log_z", "drag_prior"):
         if not np.all(np.isfinite(arrays[name])):

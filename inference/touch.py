@@ -10,10 +10,13 @@ The drag is summarised by its mean m and its sample variance s^2 (``drag_statist
 Var(m | mu) = sigma^2 f(rho, n) with f = (1 + 2 sum_{l=1}^{n-1} (1 - l/n) rho^l) / n (``mean_variance_factor``),
 and E[s^2] = sigma^2 n (1 - f) / (n - 1). So (``drag_log_evidence``)
 
-    m | j   ~ N(a_j, tau_j^2 + sigma_j^2 f)                            (mu integrated out, exact)
-    log s^2 | j ~ N(log E[s^2 | j], 2/nu),  nu = (n - 1)(1 - rho^2)/(1 + rho^2)
+    m | j   ~ t_{B-1}(a_j, tau_j^2 (1 + 1/B) + sigma_j^2 f)           (mu integrated out; a_j and tau_j are
+                                                                      estimated from B drags, so the new
+                                                                      spot's mean is Student-t, not normal)
+    log s^2 | j ~ N(log E[s^2 | j], 2/nu + omega_j^2),  nu = (n - 1)(1 - rho^2)/(1 + rho^2)
                                           (Bartlett: Var(s^2) = 2 sigma^4 / nu; the log's variance is then
-                                          about 2/nu: ``spread_dof``)
+                                          about 2/nu: ``spread_dof``; omega_j^2: how much the spread
+                                          itself varies between drags of class j)
 
 and Z_j = p(m | j) p(log s^2 | j) (the Jacobian of the log is the same for every class). In log space a
 spread too small counts like one too large (a chi^2 density with nu < 2, as at rho = 0.8, grows without
@@ -35,6 +38,9 @@ import numpy as np
 from inference.errors import InputError
 from inference.library import SPLIT_BLOCK, MaterialLibrary, measured_samples
 
+_lgamma = np.vectorize(math.lgamma, otypes=[np.float64])
+UNMEASURED_BLOCKS = 3
+"""A class without measurements counts its prior as this many drags (a Student-t of 2 degrees of freedom)."""
 MIN_BLOCK = 20
 """Fit blocks shorter than this (a file's tail) do not enter the class statistics."""
 VARIANCE_FLOOR = 1e-6
@@ -70,32 +76,47 @@ def drag_statistics(psi: np.ndarray) -> tuple[float, float, int]:
 @dataclass(frozen=True)
 class TouchModel:
     """Per class: ``a`` the mean of its drag means, ``tau2`` their variance (between spots), ``sigma2`` the
-    variance within a drag; ``rho`` the lag-1 correlation of drags (all (k,) but rho)."""
+    variance within a drag, ``omega2`` the variance of its log between drags (spots differ in spread too),
+    ``blocks`` how many drags these come from; ``rho`` the lag-1 correlation of drags (all (k,) but rho)."""
 
     a: np.ndarray
     tau2: np.ndarray
     sigma2: np.ndarray
+    omega2: np.ndarray
+    blocks: np.ndarray
     rho: float
 
     @classmethod
     def from_library(cls, library: MaterialLibrary) -> "TouchModel":
         """Estimated from the fit blocks of the shipped measurements (never the held-out blocks that probes
-        are drawn from); a class without measurements gets tau = its prior std and sigma = half of it."""
-        a, tau2, sigma2, runs = [], [], [], []
+        are drawn from). A class without measurements keeps its prior: tau = its prior std, from
+        ``UNMEASURED_BLOCKS`` drags, and the within-drag spread typical of the measured ones (the median
+        within-block std of all fit blocks)."""
+        a, tau2, sigma2, omega2, count, runs = [], [], [], [], [], []
         for m in library.materials:
             blocks = _fit_blocks(m.name) if m.measured else []
             if len(blocks) >= 2:
                 means = np.array([b.mean() for b in blocks])
+                log_var = np.log([b.var(ddof=1) for b in blocks])
                 a.append(float(means.mean()))
                 tau2.append(float(means.var(ddof=1)))
-                sigma2.append(float(np.mean([b.var(ddof=1) for b in blocks])))
+                sigma2.append(float(np.mean(np.exp(log_var))))
+                omega2.append(float(log_var.var(ddof=1)))
+                count.append(len(blocks))
                 runs += blocks
             else:
                 a.append(m.friction.mean)
                 tau2.append(m.friction.std ** 2)
-                sigma2.append((m.friction.std / 2.0) ** 2)
+                sigma2.append(np.nan)
+                omega2.append(np.nan)
+                count.append(UNMEASURED_BLOCKS)
+        typical = float(np.median([np.var(r, ddof=1) for r in runs])) if runs else 0.05 ** 2
+        sigma2 = np.where(np.isnan(sigma2), typical, sigma2)
+        omega2 = np.array(omega2)
+        omega2 = np.where(np.isnan(omega2), np.nanmedian(omega2) if np.isfinite(omega2).any() else 1.0, omega2)
         rho = lag1_correlation(runs) if runs else 0.0
-        return cls(np.array(a), np.array(tau2), np.array(sigma2), float(np.clip(rho, 0.0, 0.99)))
+        return cls(np.array(a), np.array(tau2), sigma2, omega2, np.array(count, dtype=np.float64),
+                   float(np.clip(rho, 0.0, 0.99)))
 
 
 def _fit_blocks(name: str) -> list[np.ndarray]:
@@ -112,14 +133,16 @@ def drag_log_evidence(psi: np.ndarray, model: TouchModel) -> np.ndarray:
     so only its value counts."""
     m, s2, n = drag_statistics(psi)
     f = mean_variance_factor(model.rho, n)
-    v = model.tau2 + model.sigma2 * f
-    log_mean = -0.5 * np.log(2.0 * math.pi * v) - 0.5 * (m - model.a) ** 2 / v
+    v = model.tau2 * (1.0 + 1.0 / model.blocks) + model.sigma2 * f
+    dof = model.blocks - 1.0
+    log_mean = (_lgamma((dof + 1.0) / 2.0) - _lgamma(dof / 2.0) - 0.5 * np.log(dof * math.pi * v)
+                - (dof + 1.0) / 2.0 * np.log1p((m - model.a) ** 2 / (dof * v)))
     if n == 1:
         return log_mean
     nu = spread_dof(model.rho, n)
     expected = model.sigma2 * n * (1.0 - f) / (n - 1)  # E[s^2 | j]
-    spread_var = 2.0 / nu
-    log_spread = (-0.5 * math.log(2.0 * math.pi * spread_var)
+    spread_var = 2.0 / nu + model.omega2
+    log_spread = (-0.5 * np.log(2.0 * math.pi * spread_var)
                   - 0.5 * (math.log(max(s2, VARIANCE_FLOOR)) - np.log(expected)) ** 2 / spread_var)
     return log_mean + log_spread
 

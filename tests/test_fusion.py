@@ -441,7 +441,7 @@ def test_query_friction_is_the_mixture_of_the_voxels_beliefs():
     params = [x.astype(np.float64) for x in m.ng.read(flat, voxels)]
     q = m.query(voxels * 0.02)
     p = segment_posterior(class_probabilities(beta.astype(np.float64)),  # vision times the drag's evidence
-                          m.segments.log_evidence(np.zeros(len(flat), dtype=np.int64), voxels * 0.02))
+                          m.segments.log_evidence(np.zeros(len(flat), dtype=np.int64), np.zeros(len(flat)), voxels * 0.02))
     np.testing.assert_allclose(q.friction_mean, friction_mean(p, params[0]), rtol=2e-3)
     np.testing.assert_allclose(q.friction_std, np.sqrt(friction_variance(p, *params)), rtol=2e-2)
     # Far from probes every voxel holds the prior: the mixture of the point's class probabilities.

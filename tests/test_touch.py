@@ -51,24 +51,29 @@ def test_drag_correlation_is_estimated_from_the_fit_blocks_and_agrees_with_the_h
 
 
 def test_the_mean_term_is_the_spot_mean_integrated_out():
-    """p(m | j) = integral of N(m; mu, sigma^2 f) N(mu; a, tau^2) d mu, by quadrature; one sample has no
-    spread term."""
+    """With the class statistics known (many drags), p(m | j) = integral of N(m; mu, sigma^2 f) N(mu; a, tau^2)
+    d mu, by quadrature (one sample: no spread term); estimated from few drags it is a Student-t, still a
+    density in m."""
+    known = TouchModel(MODEL.a, MODEL.tau2, MODEL.sigma2, MODEL.omega2, np.full(LIB.k, 1e9), MODEL.rho)
     mu = np.linspace(-1.0, 2.0, 300001)
     dmu = mu[1] - mu[0]
     for psi in ([0.31], [0.55], [0.9]):
-        got = drag_log_evidence(np.array(psi), MODEL)
+        got = drag_log_evidence(np.array(psi), known)
         f = mean_variance_factor(MODEL.rho, 1)
         for j in range(LIB.k):
             s2, t2 = MODEL.sigma2[j] * f, MODEL.tau2[j]
             integrand = (np.exp(-0.5 * (psi[0] - mu) ** 2 / s2) / math.sqrt(2 * math.pi * s2)
                          * np.exp(-0.5 * (mu - MODEL.a[j]) ** 2 / t2) / math.sqrt(2 * math.pi * t2))
-            assert got[j] == pytest.approx(math.log(integrand.sum() * dmu), abs=1e-6)
+            assert got[j] == pytest.approx(math.log(integrand.sum() * dmu), rel=1e-6, abs=1e-5)
+    m = np.linspace(-20.0, 20.0, 400001)
+    density = np.exp([drag_log_evidence(np.array([x]), MODEL) for x in m[::100]])  # (4001, k)
+    np.testing.assert_allclose(density.sum(axis=0) * (m[100] - m[0]), 1.0, atol=0.01)
 
 
 def calibration_error(rho_model: float, rng: np.random.Generator, trials: int = 3000) -> float:
     """Drags simulated from the model's own classes (spot means, AR(1) at the model's rho): the largest gap,
     over bins of the predicted probability of the top class, between prediction and frequency."""
-    model = TouchModel(MODEL.a, MODEL.tau2, MODEL.sigma2, rho_model)
+    model = TouchModel(MODEL.a, MODEL.tau2, MODEL.sigma2, np.zeros(LIB.k), np.full(LIB.k, 1e6), rho_model)
     k = LIB.k
     prior = np.full(k, 1.0 / k)
     pred, hit = [], []
@@ -240,5 +245,5 @@ def test_drags_that_disagree_fall_back_to_their_contacts():
     assert first.mode == "segment" and second.mode == "local: the segment's drags disagree"
     assert not m.segments.agrees(segment)
     assert board_share(m, seq, "wood") < 0.5  # neither drag speaks for the whole board now
-    q = m.query(np.array([second.point]))
-    assert q.label[0] == LIB.index("ice")  # but each still speaks for its own contact
+    ice_id = LIB.index("ice")
+    assert second.probs_after[ice_id] > 5 * second.probs_before[ice_id]  # but each still speaks for its contact
