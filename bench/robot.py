@@ -25,6 +25,7 @@ from fusion.demo import CORRECTED, KEPT
 from fusion.pipeline import map_sequence
 from fusion.robot import DRAG_SAMPLES, DRAGS, score_objects, touch_segments
 from inference.library import default_library
+from inference.touch import TouchModel
 from scenes import make_scene
 from scenes.synthetic.groundtruth import friction_truth
 
@@ -62,14 +63,19 @@ def run_scene(seed: int, segmenter, library) -> list[dict]:
     return rows
 
 
-def segment_trials(library, true: str, seen: str, rng: np.random.Generator) -> float:
+def segment_trials(library, true: str, seen: str, rng: np.random.Generator, rho: float | None = None) -> float:
     """Share of trials in which a segment that vision sees as ``seen`` (VISION) ends with ``true`` on top after
     DRAGS drags of DRAG_SAMPLES consecutive held-out samples of ``true`` (each from a random held-out run):
-    the touch model alone, without segmentation's errors."""
+    the touch model alone, without segmentation's errors; ``rho`` replaces the model's drag correlation
+    (0: samples counted as independent)."""
+    from dataclasses import replace
+
     from inference.library import heldout_samples
-    from inference.touch import TouchModel, drag_log_evidence, segment_posterior
+    from inference.touch import drag_log_evidence, segment_posterior
 
     model = TouchModel.from_library(library)
+    if rho is not None:
+        model = replace(model, rho=rho)
     runs = [r for r in heldout_samples(true) if len(r) >= DRAG_SAMPLES]
     p = np.full(library.k, (1 - VISION) / (library.k - 1))
     p[library.index(seen)] = VISION
@@ -94,7 +100,15 @@ def model_rows(library) -> list[dict]:
                     **({"target": ">= 90", "ok": v >= 0.9} if target else {}),
                     "note": f"one segment, vision {VISION:.0%} on {seen}, {DRAGS} held-out drags x {DRAG_SAMPLES}"})
     measured = [m.name for m in library.materials if m.measured]
+    independent = [segment_trials(library, n, n, rng, rho=0.0) for n in measured]
+    out.append({"name": "false flips, samples counted as independent", "unit": "%",
+                "value": 100 * (1 - float(np.mean(independent))),
+                "note": "correctly seen segments whose class touch changed, rho = 0 (before the drag model); worst "
+                        + ", ".join(f"{n} {1 - k:.0%}" for n, k in sorted(zip(measured, independent),
+                                                                         key=lambda x: x[1])[:3])})
     kept = [segment_trials(library, n, n, rng) for n in measured]
+    out.append({"name": "false flips, correlated drag model", "unit": "%", "value": 100 * (1 - float(np.mean(kept))),
+                "note": f"the same with rho = {TouchModel.from_library(library).rho:.2f} (after)"})
     out.append({"name": "touch model: correctly seen segment kept", "value": 100 * float(np.mean(kept)), "unit": "%",
                 "target": ">= 98", "ok": float(np.mean(kept)) >= 0.98,
                 "note": "mean over the 12 measured classes; lowest " + ", ".join(

@@ -111,7 +111,7 @@ def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, 
                              smooth_shading=False, lighting=True)
         if panel.markers is not None and len(panel.markers):
             plotter.add_mesh(pv.PolyData(np.asarray(panel.markers, dtype=np.float64)), color="black",
-                             point_size=5, render_points_as_spheres=True)
+                             point_size=10, render_points_as_spheres=True)
         if panel.title:
             plotter.add_text(panel.title, position="upper_edge", font_size=11, color="black")
         if panel.legend:
