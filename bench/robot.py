@@ -132,7 +132,8 @@ def run() -> list[dict]:
     kept = [r["changed"] <= 1 - KEPT for r in seen]
     spill = sum(r["changed"] * r["vertices"] for r in untouched) / max(sum(r["vertices"] for r in untouched), 1)
     n = f"{len(SEEDS)} random scenes ({SEEDS[0]}-{SEEDS[-1]}), {WIDTH}x{HEIGHT}, {FRAMES} frames, bundled models"
-    out = head + [{"name": "camouflaged objects corrected (>= 90% of vertices true)", "value": 100 * float(np.mean(corrected)),
+    out = head + [{"name": "camouflaged objects corrected (>= 90% of vertices true)",
+                   "value": 100 * float(np.mean(corrected)),
             "unit": "%", "note": f"{sum(corrected)}/{len(camo)}; at most {DRAGS} drags x {DRAG_SAMPLES} samples per "
                                  f"segment; {n}; {seconds:.0f} s"},
            {"name": "correctly seen objects kept (>= 95% unchanged)", "value": 100 * float(np.mean(kept)),
@@ -151,5 +152,6 @@ def run() -> list[dict]:
     for (true, look), rs in sorted(pairs.items()):
         ok = sum(r["after"] >= CORRECTED for r in rs)
         out.append({"name": f"  {true} seen as {look}", "value": ok, "unit": f"of {len(rs)}",
-                    "note": "before " + ", ".join(f"{r['before']:.0%}->{r['after']:.0%} ({r['drags']} drags)" for r in rs)})
+                    "note": "before " + ", ".join(f"{r['before']:.0%}->{r['after']:.0%} ({r['drags']} drags)"
+                                                  for r in rs)})
     return out

@@ -2,7 +2,8 @@
 
 Seed paper section III-A: a KinectFusion-style signed distance field that also stores semantics. Grid
 attributes per voxel: ``tsdf`` and ``weight`` (Open3D's, tsdf in units of ``sdf_trunc``), ``color`` (RGB 0..255),
-``beta`` (k, the Dirichlet of eq. 4-5), ``segment`` (id, confidence; ``fusion.segments``) and, with the dense layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each,
+``beta`` (k, the Dirichlet of eq. 4-5), ``segment`` (id, confidence; ``fusion.segments``) and, with the dense
+layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each,
 the Normal-Gamma of every class; see ``fusion.ng_store``). All float32.
 
 A voxel's integer coordinates ``v`` put it at ``v * voxel_size`` in the world (Open3D's convention); block

@@ -27,7 +27,7 @@ import open3d.core as o3c
 
 from inference.bmm import bmm_update_sequence
 from inference.dirichlet import class_probabilities
-from inference.touch import drag_log_evidence, segment_posterior
+from inference.touch import drag_log_evidence
 from inference.errors import InputError
 from fusion.inputs import as_camera, as_direction, as_points, as_pose, as_samples, positive
 from fusion.query import sample_tsdf
@@ -269,8 +269,7 @@ def _touch(smap: "SemanticMap", point: np.ndarray, samples: np.ndarray, radius: 
     labelled = seg[seg > 0]
     segment = int(np.bincount(labelled).argmax()) if len(labelled) else 0
     centres = voxels * smap.settings.voxel_size
-    looks = vision.argmax(axis=1)
-    before = w @ segment_posterior(vision, table.log_evidence(seg, looks, centres))
+    before = w @ table.posterior(vision, seg, centres)
     look = int(np.argmax(w @ vision))
     prior = segment_vision(smap, segment, look) if segment else w @ vision
     table.add_drag(segment, look, point, radius, drag_log_evidence(samples, smap.touch_model), prior)
@@ -279,7 +278,7 @@ def _touch(smap: "SemanticMap", point: np.ndarray, samples: np.ndarray, radius: 
     # apart from vision's capped evidence, so later frames cannot wash it out.
     _, *new_ng = bmm_update_sequence(beta, *smap.ng.read(flat, voxels), samples)
     smap.ng.write(flat, voxels, tuple(new_ng))
-    after = w @ segment_posterior(vision, table.log_evidence(seg, looks, centres))
+    after = w @ table.posterior(vision, seg, centres)
     mode = ("segment" if table.agrees(segment, look) else "local: the segment's drags disagree") if segment \
         else "local: no segment"
     return ProbeResult(True, "", point, normal, distance, samples, voxels, w, before, after, segment, mode)

@@ -5,7 +5,7 @@ corner voxels that have class evidence with weights w_c = trilinear weight (floo
 x concentration sum(beta_c), renormalised: the corners' evidence is pooled, so a corner seen once counts
 less than one seen in many frames. A point whose corners have no evidence gets the prior. Where the map has
 been touched, each corner's belief is first its vision belief times its touch evidence, normalised
-(``inference.touch.segment_posterior`` with ``fusion.segments.Segments.log_evidence``). Friction: the
+(``fusion.segments.Segments.posterior``). Friction: the
 point's belief is that mixture of its corners, so its pdf is sum_c w_c sum_i p_ci t_ci (eq. 6 per corner);
 its mean and variance come from ``inference.normal_gamma.friction_mean`` / ``friction_variance`` over the
 8k (corner, class) components. ``sample_tsdf`` interpolates the TSDF (and its gradient) for probes.
@@ -19,7 +19,6 @@ import numpy as np
 
 from inference.dirichlet import class_probabilities, entropy
 from inference.normal_gamma import friction_mean, friction_variance
-from inference.touch import segment_posterior
 from fusion.inputs import as_points
 
 if TYPE_CHECKING:
@@ -112,11 +111,9 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
     p_c = class_probabilities(beta).reshape(n, 8, k)
     seg = smap.segments.resolve(smap.read_attribute("segment", np.maximum(flat.reshape(-1), 0))[:, 0]
                                 .astype(np.int64) * (flat.reshape(-1) >= 0))
-    if len(smap.segments.drag_segment):
-        # Touch evidence (fusion.segments) turns each corner's vision belief into its posterior.
-        flat_p = p_c.reshape(-1, k)
-        log_l = smap.segments.log_evidence(seg, flat_p.argmax(axis=1), voxels.reshape(-1, 3) * smap.settings.voxel_size)
-        p_c = segment_posterior(flat_p, log_l).reshape(n, 8, k)
+    # Touch evidence (fusion.segments) turns each corner's vision belief into its posterior where it reaches.
+    p_c = smap.segments.posterior(p_c.reshape(-1, k), seg, voxels.reshape(-1, 3) * smap.settings.voxel_size)
+    p_c = p_c.reshape(n, 8, k)
     probs = np.einsum("nc,nck->nk", w, p_c)
     # Points whose corners all hold the prior Normal-Gamma have a k-component mixture; the others the full
     # 8k-component one.

@@ -2,7 +2,8 @@
 
 ``touch_segments`` decides from the map only (never from ground truth): every segment of at least
 ``min_segment_voxels(smap)`` observed voxels gets ``DRAGS`` drags at random voxels of it within a voxel of
-the surface, each moved onto the surface by the probe. What each drag measures is the world's answer, given by ``friction_at(point, rng)``
+the surface, each moved onto the surface by the probe. What each drag measures is the world's answer, given
+by ``friction_at(point, rng)``
 (for synthetic scenes: consecutive held-out samples of the true material at that point). ``score_objects``
 compares two meshes of the map with the scene's truth, per object: the share of its vertices with the true
 class, and the share whose label changed.

@@ -6,8 +6,8 @@ Discovery", RA-L 2019) in spirit: every voxel carries a segment id and a confide
 ``segment``); each frame's instance masks reach voxels through the semantic update's pixel samples; a mask is
 given the segment most of its already-labelled voxels carry when that is at least ``MATCH_SHARE`` of them,
 else a new segment; a mask that covers ``MERGE_SHARE`` of the voxels in view of both its segment and a
-second one votes for merging the two, and ``MERGE_VOTES`` votes merge them (a union-find ``parent`` table, so no voxel
-is rewritten). Each voxel's label then follows ``fuse_label``: the same id raises its confidence, another
+second one votes for merging the two, and ``MERGE_VOTES`` votes merge them (a union-find ``parent`` table,
+so no voxel is rewritten). Each voxel's label then follows ``fuse_label``: the same id raises its confidence, another
 lowers it, and at zero the voxel takes the new id.
 
 Touch: each drag is a record (its segment, the class vision sees at the contact, contact point, radius and
@@ -15,8 +15,9 @@ per-class log evidence, from ``inference.touch``). A touched surface is a segmen
 as the contact's class (a segment from an undersegmenting mask can span objects of different looks; the
 drag speaks for the part that looks like what it touched). A surface whose drags agree
 (``inference.touch.agreement``) gives every voxel of it the sum of its drags' evidence; a surface whose drags
-disagree, and voxels of no segment, get the evidence of the drags within their contact radius only (local). ``log_evidence`` gives the per-voxel sum that
-``fusion.query`` combines with vision (``inference.touch.segment_posterior``).
+disagree, and voxels of no segment, get the evidence of the drags within their contact radius only (local).
+``Segments.posterior`` combines it with vision where it reaches (``inference.touch.segment_posterior``),
+for ``fusion.query``, the probe and the summary.
 """
 from __future__ import annotations
 
@@ -178,19 +179,35 @@ class Segments:
                 out[key] = self.drag_log_z[keys == key].sum(axis=0)
         return out
 
-    def log_evidence(self, segment: np.ndarray, look: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """(n, k) touch log evidence of voxels with root segments (n,) whose vision sees classes ``look`` (n,),
-        at world points (n, 3)."""
-        out = np.zeros((len(segment), self.k))
-        if not len(self.drag_segment):
-            return out
-        whole = self.surface_evidence()
-        keys = surface_key(segment, look)
-        for key, log_l in whole.items():
-            out[keys == key] += log_l
-        for d in np.flatnonzero([int(key) not in whole for key in self._drag_surfaces()]):
-            near = np.sum((points - self.drag_point[d]) ** 2, axis=1) <= self.drag_radius[d] ** 2
-            out[near] += self.drag_log_z[d]
+    def evidence(self, segment: np.ndarray, look: np.ndarray,
+                 points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The touch evidence of voxels with root segments (n,) whose vision sees classes ``look`` (n,), at world
+        points (n, 3): (rows (m,) it reaches, their summed log evidence (m, k)); the rest have none."""
+        parts: list[tuple[np.ndarray, np.ndarray]] = []
+        if len(self.drag_segment):
+            whole = self.surface_evidence()
+            keys = surface_key(segment, look)
+            for key, log_l in whole.items():
+                parts.append((np.flatnonzero(keys == key), log_l))
+            for d in np.flatnonzero([int(key) not in whole for key in self._drag_surfaces()]):
+                c, r = self.drag_point[d], self.drag_radius[d]
+                slab = np.flatnonzero(np.abs(points[:, 0] - c[0]) <= r)  # one pass over x, then the few near it
+                parts.append((slab[np.sum((points[slab] - c) ** 2, axis=1) <= r * r], self.drag_log_z[d]))
+        if not parts:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, self.k))
+        rows, inverse = np.unique(np.concatenate([p[0] for p in parts]), return_inverse=True)
+        log_l = np.zeros((len(rows), self.k))
+        np.add.at(log_l, inverse, np.concatenate([np.broadcast_to(v, (len(r), self.k)) for r, v in parts]))
+        return rows, log_l
+
+    def posterior(self, p: np.ndarray, segment: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Vision beliefs ``p`` (n, k) of voxels (root segments (n,), world points (n, 3)) with the touch
+        evidence applied where it reaches (``inference.touch.segment_posterior``); the look is p's top class."""
+        rows, log_l = self.evidence(segment, p.argmax(axis=1), points)
+        if not len(rows):
+            return p
+        out = np.array(p, dtype=np.float64)
+        out[rows] = segment_posterior(out[rows], log_l)
         return out
 
     # -- storage ---------------------------------------------------------------------------------------------
@@ -262,9 +279,7 @@ def voxel_beliefs(smap: "SemanticMap", seg: np.ndarray, flat: np.ndarray, voxels
     """(n, k) class posterior of voxels: vision (eq. 5) times their touch evidence, normalised."""
     beta, _ = smap.read_beta(flat)
     p = class_probabilities(beta.astype(np.float64))
-    if not len(smap.segments.drag_segment):
-        return p
-    return segment_posterior(p, smap.segments.log_evidence(seg, p.argmax(axis=1), voxels * smap.settings.voxel_size))
+    return smap.segments.posterior(p, seg, voxels * smap.settings.voxel_size)
 
 
 def segment_summary(smap: "SemanticMap", min_voxels: int = 1) -> list[dict]:

@@ -9,10 +9,11 @@ Contents (format ``touchmap-map``, version ``FORMAT_VERSION``):
   float32, those rows. Most allocated voxels are empty and most hold no class evidence, so this is a
   fraction of the grid's size;
 - with the sparse layout, its table: ``ng_keys`` (m, 3) int32 and ``ng_a``, ``ng_kappa``, ``ng_b``,
-  ``ng_gamma`` (m, k) float32.
+  ``ng_gamma`` (m, k) float32;
+- the segment table and the drag records (``SEGMENT_ARRAYS``; the voxels' ids are the ``segment`` attribute).
 
-Saving is atomic (``scenes.formats.files.atomic_write``). Loading reads every member's npy header first and checks dtype,
-shape and that the member's stored size matches them, then the masks' bit counts against the row counts,
+Saving is atomic (``scenes.formats.files.atomic_write``). Loading reads every member's npy header first and checks
+dtype, shape and that the member's stored size matches them, then the masks' bit counts against the row counts,
 all before the map is allocated, so a damaged or truncated file cannot make it allocate what the file does
 not hold; every fault raises ``InputError`` naming the file.
 """
@@ -38,10 +39,11 @@ from fusion.settings import MapSettings
 FORMAT = "touchmap-map"
 FORMAT_VERSION = 2
 """2: voxel segments (grid attribute ``segment``) and the segment table with the drag records."""
-SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)), "drag_segment": ("<i8", (None,)),
-                  "drag_look": ("<i8", (None,)),
-                  "drag_point": ("<f8", (None, 3)), "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
+SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)),
+                  "drag_segment": ("<i8", (None,)), "drag_look": ("<i8", (None,)), "drag_point": ("<f8", (None, 3)),
+                  "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
                   "drag_prior": ("<f8", (None, "k"))}
+"""The segment table and drag records (``fusion.segments.Segments.to_arrays``): dtype and shape, k = classes."""
 _BITS = "little"
 
 
@@ -200,7 +202,7 @@ def _segments(npz: Any, k: int, where: str) -> Segments:
     if len(parent) == 0 or parent[0] != 0 or (parent < 0).any() or (parent > np.arange(len(parent))).any():
         raise InputError(f"{where}: the segment table is damaged")
     if ((arrays["drag_segment"] < 0) | (arrays["drag_segment"] >= len(parent))).any() or len(
-            {len(arrays[n]) for n in ("drag_segment", "drag_look", "drag_point", "drag_radius", "drag_log_z", "drag_prior")}) > 1:
+            {len(arrays[n]) for n in SEGMENT_ARRAYS if n.startswith("drag_")}) > 1:
         raise InputError(f"{where}: the drag records are damaged")
     for name in ("drag_point", "drag_radius", "drag_log_z", "drag_prior"):
         if not np.all(np.isfinite(arrays[name])):

@@ -20,7 +20,8 @@ and E[s^2] = sigma^2 n (1 - f) / (n - 1). So (``drag_log_evidence``)
 
 and Z_j = p(m | j) p(log s^2 | j) (the Jacobian of the log is the same for every class). In log space a
 spread too small counts like one too large (a chi^2 density with nu < 2, as at rho = 0.8, grows without
-bound as s^2 -> 0 and would hand a smooth drag to the least variable class). Counting the n samples as independent (rho = 0: f = 1/n, nu = n - 1) makes a
+bound as s^2 -> 0 and would hand a smooth drag to the least variable class). Counting the n samples as
+independent (rho = 0: f = 1/n, nu = n - 1) makes a
 20-sample drag worth 20 measurements where, at the measured rho of 0.8, it is worth about 2.
 
 Drags at different spots of a segment are independent given its class, so a segment s with drags

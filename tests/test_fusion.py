@@ -202,7 +202,8 @@ def test_probability_maps_equal_label_images(band):
         known = frame.labels != UNKNOWN_LABEL
         p[known, frame.labels[known]] = 1.0
         return p
-    a, b = voxel_table(build(one_hot, voxel_size=0.02, semantic_band=band)), voxel_table(build(voxel_size=0.02, semantic_band=band))
+    a = voxel_table(build(one_hot, voxel_size=0.02, semantic_band=band))
+    b = voxel_table(build(voxel_size=0.02, semantic_band=band))
     np.testing.assert_allclose(a["beta"], b["beta"], rtol=1e-6, atol=1e-7)
 
 
@@ -440,8 +441,9 @@ def test_query_friction_is_the_mixture_of_the_voxels_beliefs():
     beta, _ = m.read_beta(flat)
     params = [x.astype(np.float64) for x in m.ng.read(flat, voxels)]
     q = m.query(voxels * 0.02)
-    p = segment_posterior(class_probabilities(beta.astype(np.float64)),  # vision times the drag's evidence
-                          m.segments.log_evidence(np.zeros(len(flat), dtype=np.int64), np.zeros(len(flat)), voxels * 0.02))
+    d2 = ((voxels[:, None, :] * 0.02 - m.segments.drag_point[None]) ** 2).sum(axis=2)
+    log_l = (d2 <= m.segments.drag_radius ** 2) @ m.segments.drag_log_z  # vision times the drag's evidence
+    p = segment_posterior(class_probabilities(beta.astype(np.float64)), log_l)
     np.testing.assert_allclose(q.friction_mean, friction_mean(p, params[0]), rtol=2e-3)
     np.testing.assert_allclose(q.friction_std, np.sqrt(friction_variance(p, *params)), rtol=2e-2)
     # Far from probes every voxel holds the prior: the mixture of the point's class probabilities.

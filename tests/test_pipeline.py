@@ -38,7 +38,8 @@ def test_map_sequence_and_write_outputs_give_the_files_of_app_process(cone_small
     cli_summary = json.loads((cli / "summary.json").read_text())
     assert sorted(p.name for p in (tmp_path / "lib").iterdir()) == sorted(p.name for p in cli.iterdir())
     for name in ("mesh.ply", "mesh_friction.ply"):
-        (va, ta, pa, ca), (vb, tb, pb, cb) = canonical(read_ply(cli / name)), canonical(read_ply(tmp_path / "lib" / name))
+        (va, ta, pa, ca) = canonical(read_ply(cli / name))
+        (vb, tb, pb, cb) = canonical(read_ply(tmp_path / "lib" / name))
         np.testing.assert_array_equal(va, vb)
         np.testing.assert_array_equal(ta, tb)
         np.testing.assert_array_equal(ca, cb)
