@@ -140,6 +140,7 @@ def _probs(frame, k: int) -> np.ndarray:
 def run() -> list[dict]:
     full_lib = default_library()
     lib = full_lib.subset(full_lib.names[:12])
+    growth = _growth_rows(lib)  # first, in a fresh process: after the large maps below, allocation is slower
     seq, frames = _frames(FRAMES)
     rows = []
     load = os.getloadavg()[0]
@@ -221,5 +222,4 @@ def run() -> list[dict]:
                      f"{m.block_count() * m.voxels_per_block:,} voxels allocated "
                      f"({m.memory()['grid'] / 2 ** 20:.0f} MiB), {SCALE_FRAMES} frames"})
         del m
-    rows += _growth_rows(lib)
-    return rows
+    return growth + rows

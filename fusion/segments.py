@@ -114,7 +114,8 @@ class Segments:
         out: dict[int, int] = {}
         ids, total = np.unique(instance, return_counts=True)
         labelled = segment > 0
-        pairs, overlap = np.unique(np.stack([instance[labelled], segment[labelled]]), axis=1, return_counts=True)
+        key, overlap = np.unique(instance[labelled] << 32 | segment[labelled], return_counts=True)
+        pairs = np.stack([key >> 32, key & 0xFFFFFFFF])
         in_view = dict(zip(*(x.tolist() for x in np.unique(segment[labelled], return_counts=True))))
         for m, n in zip(ids.tolist(), total.tolist()):
             sel = pairs[0] == m
