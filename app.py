@@ -378,7 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
         g.add_argument("--pixel", nargs=2, type=_finite, metavar=("U", "V"),
                        help="a pixel of frame --frame of sequence --seq")
 
-    p = add("probe", "touch the map: apply friction samples at a point, ray or pixel; updates MAP in place",
+    p = add("probe", "touch the map: one drag (friction samples in the order measured) at a point, ray or pixel; "
+                     "it informs the whole segment it lands on where the segment's drags agree; updates MAP",
             cmd_probe)
     p.add_argument("map", help="map.npz written by process")
     p.add_argument("--friction", nargs="+", type=_finite, required=True, metavar="V",
