@@ -175,7 +175,17 @@ def test_bad_probes_file(cone_small, tmp_path, capsys):
     expect_error(capsys, process(cone_small, tmp_path / "out", "--probes", p), tmp_path, "friction")
 
 
+def _unknown_segment(m: Path) -> None:
+    """Rewrite the map with one voxel naming a segment the table does not have."""
+    arrays = dict(np.load(m))
+    arrays["segment"] = arrays["segment"].copy()
+    arrays["segment"][0, 0] = len(arrays["seg_parent"]) + 7
+    with open(m, "wb") as f:
+        np.savez(f, **arrays)
+
+
 MAP_CASES = {
+    "unknown segment id": (_unknown_segment, ""),
     "truncated map": (lambda m: m.write_bytes(m.read_bytes()[: m.stat().st_size // 2]), ""),
     "corrupt map": (lambda m: m.write_bytes(b"PK\x03\x04" + bytes(200)), ""),
     "not a map": (lambda m: m.write_text("hello"), ""),
