@@ -112,6 +112,7 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
                                **settings.to_dict())
             _fill(smap, npz, masks, sparse, where)
             smap.segments = _segments(npz, k, where)
+            _check_segment_ids(smap, npz, where)
             smap.frames_integrated = frames
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
         if isinstance(e, InputError):
@@ -208,6 +209,16 @@ def _segments(npz: Any, k: int, where: str) -> Segments:
         if not np.all(np.isfinite(arrays[name])):
             raise InputError(f"{where}: array {name!r} holds NaN or infinite values")
     return Segments.from_arrays(k, arrays)
+
+
+def _check_segment_ids(smap: SemanticMap, npz: Any, where: str) -> None:
+    """The voxels' segment ids: whole numbers naming segments of the table; confidences >= 0."""
+    rows = npz["segment"] if "segment" in smap.channels else np.zeros((0, 2), np.float32)
+    ids = rows[:, 0]
+    if ((ids < 0) | (ids >= len(smap.segments.parent)) | (ids != np.round(ids))).any() or (rows[:, 1] < 0).any():
+        raise InputError(f"{where}: the voxels' segment ids do not match the segment table")
+    if ((smap.segments.drag_look < 0) | (smap.segments.drag_look >= smap.k)).any():
+        raise InputError(f"{where}: the drag records name classes outside the library")
 
 
 _POSITIVE = {"beta", "kappa", "b", "gamma", "ng_kappa", "ng_b", "ng_gamma"}
