@@ -98,7 +98,7 @@ def _segmenter(a: argparse.Namespace, library):
 def cmd_process(a: argparse.Namespace) -> int:
     from fusion.checkpoint import clear_checkpoint, resume_frame
     from fusion.outputs import write_outputs
-    from fusion.pipeline import map_sequence
+    from fusion.pipeline import describe_source, map_sequence
     from inference.library import default_library, load_library
     from scenes import has_poses
     from scenes.formats.files import read_json
@@ -117,9 +117,7 @@ def cmd_process(a: argparse.Namespace) -> int:
         print(f"  note: {note}")
     if a.resume:
         print(f"resuming at frame {resume_frame(out)} from {out / 'checkpoint.json'}")
-    source = {"path": str(a.seq), "format": fmt,
-              "reader_skipped": [{"item": s.item, "reason": s.reason} for s in report.skipped],
-              "notes": list(report.notes)}
+    source = describe_source(a.seq, fmt, seq)
     created = not out.exists()
     try:
         run = map_sequence(seq, segmenter=segmenter, library=library, preset=a.preset, device=a.device,

@@ -24,6 +24,7 @@ import numpy as np
 from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
 from inference.presets import Preset
+from fusion.checkpoint import load_checkpoint, save_checkpoint
 from fusion.evaluation import GroundTruthViews
 from fusion.grid import SemanticMap
 from fusion.probe import ProbeResult, apply_probe
@@ -139,6 +140,16 @@ def label_remap(materials: list[str], library: MaterialLibrary) -> np.ndarray:
     return table
 
 
+def describe_source(path: str | Path, fmt: str, seq: Any) -> dict:
+    """What summary.json says of the input: its path, format, and what its reader left out or noted."""
+    from scenes import read_report
+
+    rep = read_report(seq)
+    return {"path": str(path), "format": fmt,
+            "reader_skipped": [{"item": s.item, "reason": s.reason} for s in rep.skipped],
+            "notes": list(rep.notes)}
+
+
 def frame_fault(frame: Any, depth_max: float) -> str | None:
     """Why a decoded frame cannot be used (None if it can)."""
     d = frame.depth
@@ -166,15 +177,12 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     ``resume`` continues from the checkpoint there. ``source`` describes the input for the summary (filled
     in when ``seq`` is a folder). A run where no frame can be used raises ``InputError``.
     """
-    from scenes import has_poses, read_any, read_report
+    from scenes import has_poses, read_any
 
     if isinstance(seq, (str, Path)):
         path = seq
         seq, fmt = read_any(path, "auto")
-        rep = read_report(seq)
-        source = {"path": str(path), "format": fmt,
-                  "reader_skipped": [{"item": s.item, "reason": s.reason} for s in rep.skipped],
-                  "notes": list(rep.notes)}
+        source = describe_source(path, fmt, seq)
     if len(seq.frames) == 0:
         raise InputError(f"{seq.name or 'the sequence'}: the sequence has no frames")
     library = library or default_library()
@@ -190,8 +198,6 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     if resume:
         if folder is None:
             raise InputError("resume needs the checkpoint folder")
-        from fusion.checkpoint import load_checkpoint
-
         load_checkpoint(run, folder)
     every = checkpoint_every if folder is not None else 0
     if view is not None and every % view.refresh:
@@ -204,8 +210,6 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
         if progress is not None:
             progress(i + 1 - start, n - start)
         if every and i > 0 and i % every == 0 and i + 1 < n:
-            from fusion.checkpoint import save_checkpoint
-
             save_checkpoint(run, folder)
     if not run.used:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]

@@ -213,7 +213,7 @@ def _segments(npz: Any, k: int, where: str) -> Segments:
 
 def _check_segment_ids(smap: SemanticMap, npz: Any, where: str) -> None:
     """The voxels' segment ids: whole numbers naming segments of the table; confidences >= 0."""
-    rows = npz["segment"] if "segment" in smap.channels else np.zeros((0, 2), np.float32)
+    rows = npz["segment"]
     ids = rows[:, 0]
     if ((ids < 0) | (ids >= len(smap.segments.parent)) | (ids != np.round(ids))).any() or (rows[:, 1] < 0).any():
         raise InputError(f"{where}: the voxels' segment ids do not match the segment table")
