@@ -247,11 +247,11 @@ def cmd_view(a: argparse.Namespace) -> int:
     path = Path(a.file)
     if path.suffix == ".npz":
         smap = load_map(path)
-        mesh, library = smap.extract_mesh("class"), smap.library
+        mesh, library, cameras = smap.extract_mesh("class"), smap.library, smap.cameras
     elif path.suffix == ".ply":
         from inference.library import default_library
 
-        mesh, library = read_ply(path), default_library()
+        mesh, library, cameras = read_ply(path), default_library(), None
     else:
         raise InputError(f"{path}: can show a .ply mesh or a .npz map")
     if not len(mesh.triangles):
@@ -261,7 +261,7 @@ def cmd_view(a: argparse.Namespace) -> int:
         show_window(panel)
         return 0
     shot = Path(a.screenshot or path.with_suffix(".png"))
-    render_panels([panel], shot)
+    render_panels([panel], shot, cameras=cameras)
     print(f"no display: wrote {shot}" if not a.screenshot else f"wrote {shot}")
     return 0
 

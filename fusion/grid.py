@@ -108,6 +108,9 @@ class SemanticMap:
         self.touch_model = TouchModel.from_library(library)
         """How a drag's friction speaks for each class (``inference.touch``)."""
         self.frames_integrated = 0
+        self.cameras: list[np.ndarray] = []
+        """Camera-to-world pose (4, 4) float64 of each integrated frame, in order: pictures of the map look
+        from where they looked (``fusion.render.view_from_cameras``)."""
         self.last_block_coords: o3c.Tensor | None = None
         """Block coordinates the last integrated frame touched (e.g. for ray-casting a model view)."""
 

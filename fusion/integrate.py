@@ -63,6 +63,7 @@ def integrate_frame(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, s
         _check_reach(cam, T, smap.settings)
     blocks = integrate_geometry(smap, d, c, cam, T)
     smap.frames_integrated += 1
+    smap.cameras.append(T.copy())
     if sem is None:
         return FrameStats(len(blocks.coords), 0, 0, 0)
     stride = smap.settings.pixel_stride or auto_stride(d, cam, smap.settings.voxel_size)

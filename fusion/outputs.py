@@ -50,7 +50,7 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
         render_panels([mesh_panel(mesh, smap.library, "material (class)"),
                        mesh_panel(friction, smap.library, "friction mean", "friction"),
                        mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
-                      out / "render.png")
+                      out / "render.png", cameras=smap.cameras)
     if run.tracked:
         write_trajectory(out / "trajectory.txt", run)
     result = summary(run, mesh, export_seconds=time.perf_counter() - t0)

@@ -2,13 +2,19 @@
 
 Takes plain arrays (vertices (N, 3), triangles (M, 3), per-vertex colours (N, 3) uint8) so any mesh source
 can be shown. Without a display, VTK renders through OSMesa.
+
+Each panel of a picture is a title band on top, the mesh view below it and, when the panel has a legend, a
+strip to the right of the view holding it, so the legend never covers the mesh. The view looks from where the
+recording looked (``view_from_cameras``) when the camera poses are known, else from a view guessed from the
+mesh (``view_from_mesh``). Titles and legends are drawn with Pillow: dark text on a light box, each swatch
+with a dark border, so every name is readable whatever its class colour.
 """
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -18,6 +24,37 @@ if TYPE_CHECKING:
 
 FRICTION_STOPS = (0.2, 0.4, 0.6, 0.8)
 """Friction values the friction panel's legend shows."""
+VIEW_ANGLE_DEG = 30.0
+"""Vertical view angle of every render."""
+ELEVATION_DEG = (25.0, 50.0)
+"""A view from the cameras looks down on the scene at least and at most this steeply (degrees below the
+cameras' horizon): a three-quarter view, neither edge-on nor straight down."""
+FRAME_MARGIN = 1.06
+"""The mesh fills at most 1 / FRAME_MARGIN of the view's half-width and half-height."""
+Z_UP_EYE = (0.8, -1.0, 0.9)
+"""Direction from the mesh to the eye of the view of a z-up world without cameras (a three-quarter view from
+above)."""
+BACKGROUND = (255, 255, 255)
+TEXT = (25, 25, 25)
+LEGEND_FILL = (242, 242, 242)
+LEGEND_EDGE = (150, 150, 150)
+SWATCH_EDGE = (40, 40, 40)
+FONT_PX = 14
+TITLE_HEIGHT = 26
+LEGEND_WIDTH = 170
+"""Width in pixels of the strip right of the view that holds a panel's legend."""
+LEGEND_ROW = 22
+LEGEND_PAD = 8
+SWATCH = 14
+
+
+class Box(NamedTuple):
+    """A pixel rectangle of a picture: columns x0 <= x < x1, rows y0 <= y < y1."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
 
 
 @dataclass
@@ -56,6 +93,86 @@ def mesh_panel(mesh: "SemanticMesh", library: "MaterialLibrary", title: str, col
     return Panel(mesh.vertices, mesh.triangles, mesh.colors, title, [], markers)
 
 
+# -- where the view looks from ----------------------------------------------------------------------------
+
+View = tuple[list[float], list[float], list[float]]
+"""A camera as pyvista takes it: (eye, focal point, view up)."""
+
+
+def _unit(*candidates: np.ndarray) -> np.ndarray:
+    """The first candidate of non-negligible length, normalised."""
+    for v in candidates:
+        n = float(np.linalg.norm(v))
+        if n > 1e-6:
+            return np.asarray(v, dtype=np.float64) / n
+    raise ValueError("no direction to look along")
+
+
+def frame_view(look: np.ndarray, up: np.ndarray, vertices: np.ndarray, aspect: float = 1.0) -> View:
+    """The view along ``look`` (eye to focal point) with ``up`` (made perpendicular to ``look``) whose focal
+    point is the centre of the vertices' bounding box in the view's own axes and whose eye is the nearest from
+    which every vertex is in front of the eye and inside the view (``VIEW_ANGLE_DEG`` high, ``aspect`` =
+    width / height, with ``FRAME_MARGIN``). Moving the vertices, ``look`` and ``up`` together moves the view
+    with them."""
+    f = _unit(look)
+    u = _unit(up - (up @ f) * f, np.cross(f, [1.0, 0.0, 0.0]), np.cross(f, [0.0, 1.0, 0.0]))
+    r = np.cross(f, u)
+    axes = np.stack([r, u, f])
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    a = v @ axes.T
+    centre = (a.min(axis=0) + a.max(axis=0)) / 2 @ axes
+    p = v - centre
+    x, y, z = np.abs(p @ r), np.abs(p @ u), p @ f
+    ty = np.tan(np.radians(VIEW_ANGLE_DEG) / 2) / FRAME_MARGIN
+    extent = float(np.linalg.norm(p, axis=1).max()) or 1.0
+    distance = max(float(np.max(np.maximum(x / (ty * aspect), y / ty) - z)), float(np.max(-z)) + 1e-3 * extent,
+                   1e-3 * extent)
+    return list(centre - distance * f), list(centre), list(u)
+
+
+def view_from_cameras(poses: np.ndarray, vertices: np.ndarray, aspect: float = 1.0) -> View:
+    """A view of the vertices from where the recording looked, upright as its images were.
+
+    ``poses`` (N, 4, 4) camera-to-world (camera x right, y down, z forward). Up is the cameras' mean -y (the
+    images' up; gravity when the cameras were held level). The view looks from the cameras' mean position
+    towards the vertices' centroid (along the cameras' mean viewing direction when those coincide), tilted
+    to look down between the ``ELEVATION_DEG`` angles below the cameras' horizon (from the side the first
+    camera looked from when the view would be straight down), and the eye is then placed so every vertex is
+    in view (``frame_view``)."""
+    T = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    centre = v.mean(axis=0)
+    up = _unit(-T[:, :3, 1].mean(axis=0), -T[0, :3, 1])
+    look = _unit(centre - T[:, :3, 3].mean(axis=0), T[:, :3, 2].mean(axis=0), T[0, :3, 2])
+    below = np.arcsin(np.clip(-(look @ up), -1.0, 1.0))
+    e = np.clip(below, *np.radians(ELEVATION_DEG))
+    if e != below:
+        first = T[0, :3, 2]
+        level = _unit(look - (look @ up) * up, first - (first @ up) * up, np.cross(up, [1.0, 0.0, 0.0]),
+                      np.cross(up, [0.0, 1.0, 0.0]))
+        look = np.cos(e) * level - np.sin(e) * up
+    return frame_view(look, up, v, aspect)
+
+
+def view_from_mesh(vertices: np.ndarray, triangles: np.ndarray, aspect: float = 1.0) -> View:
+    """A view of a mesh whose cameras are unknown (e.g. a ``mesh.ply``), for the two world conventions maps
+    come in: z up (synthetic scenes, robot and motion-capture frames) or the first camera's frame (y down, z
+    forward: 7-Scenes-like layouts, tracked maps). The world is taken as z up when more of the surface faces
+    +z than -y (within 30 degrees; the map's triangles face the cameras that saw them, so floors and table
+    tops face up), and then seen from ``Z_UP_EYE`` (the three-quarter view from above); else as a camera at
+    the origin would have seen it (``view_from_cameras`` of the identity pose). Framed as ``frame_view``."""
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    normals = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # length: twice the area
+    area = np.linalg.norm(normals, axis=1)
+    facing = area * np.cos(np.radians(30.0))
+    if area[normals[:, 2] > facing].sum() >= area[-normals[:, 1] > facing].sum():
+        return frame_view(-np.asarray(Z_UP_EYE), np.array([0.0, 0.0, 1.0]), v, aspect)
+    return view_from_cameras(np.eye(4), v, aspect)
+
+
+# -- drawing ------------------------------------------------------------------------------------------------
+
 def _pyvista():
     if not os.environ.get("DISPLAY"):
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
@@ -74,18 +191,6 @@ def to_polydata(vertices: np.ndarray, triangles: np.ndarray, colors: np.ndarray 
     return poly
 
 
-def _camera(vertices: np.ndarray) -> tuple[list[float], list[float], list[float]]:
-    """A three-quarter view from above that frames every vertex (world z up or y up both look right)."""
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    centre = (lo + hi) / 2
-    radius = float(np.linalg.norm(hi - lo)) / 2 or 1.0
-    up = np.array([0.0, 0.0, 1.0])
-    direction = np.array([0.8, -1.0, 0.9])
-    direction /= np.linalg.norm(direction)
-    eye = centre + direction * radius * 2.6
-    return list(eye), list(centre), list(up)
-
-
 def show_window(panel: Panel) -> None:
     """Open a pyvista window on the panel's mesh (needs a display); returns when it is closed."""
     pv = _pyvista()
@@ -94,34 +199,108 @@ def show_window(panel: Panel) -> None:
     plotter.show()
 
 
+def panel_boxes(panel: Panel, panel_size: tuple[int, int]) -> tuple[Box, Box | None]:
+    """Where a panel's mesh view and its legend strip (None without a legend) lie in the panel's picture:
+    the view below the title band, the strip right of it, side by side."""
+    w, h = panel_size
+    strip = LEGEND_WIDTH if panel.legend else 0
+    view = Box(0, TITLE_HEIGHT, w - strip, h)
+    return view, (Box(w - strip, TITLE_HEIGHT, w, h) if strip else None)
+
+
+def legend_rows(entries: list[tuple[str, tuple[int, int, int]]],
+                strip: Box) -> tuple[Box, list[tuple[Box, tuple[int, int]]]]:
+    """The legend's light box in ``strip`` and, per entry that fits (top down, the rest left out), its swatch
+    box and the left end of its text's middle line."""
+    fits = max((strip.y1 - strip.y0 - 2 * LEGEND_PAD) // LEGEND_ROW, 0)
+    rows = min(len(entries), fits)
+    box = Box(strip.x0 + LEGEND_PAD // 2, strip.y0 + LEGEND_PAD // 2, strip.x1 - LEGEND_PAD // 2,
+              strip.y0 + LEGEND_PAD + rows * LEGEND_ROW + LEGEND_PAD // 2)
+    out = []
+    for i in range(rows):
+        top = strip.y0 + LEGEND_PAD + i * LEGEND_ROW + (LEGEND_ROW - SWATCH) // 2
+        swatch = Box(box.x0 + LEGEND_PAD, top, box.x0 + LEGEND_PAD + SWATCH, top + SWATCH)
+        out.append((swatch, (swatch.x1 + LEGEND_PAD, top + SWATCH // 2)))
+    return box, out
+
+
+def _font():
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=FONT_PX)
+
+
+def _draw_labels(image, panel: Panel, strip: Box | None, x: int, width: int) -> None:
+    """Draw the panel's title centred in its band and its legend in ``strip``, for the panel ``width``
+    columns wide whose left edge is column ``x`` of ``image``."""
+    from PIL import ImageDraw
+
+    draw, font = ImageDraw.Draw(image), _font()
+    if panel.title:
+        draw.text((x + width // 2, TITLE_HEIGHT // 2), panel.title, fill=TEXT, font=font, anchor="mm")
+    if strip is None:
+        return
+    box, rows = legend_rows(panel.legend, strip)
+    draw.rectangle((x + box.x0, box.y0, x + box.x1 - 1, box.y1 - 1), fill=LEGEND_FILL, outline=LEGEND_EDGE)
+    room = box.x1 - LEGEND_PAD
+    for (name, color), (swatch, (tx, ty)) in zip(panel.legend, rows):
+        draw.rectangle((x + swatch.x0, swatch.y0, x + swatch.x1 - 1, swatch.y1 - 1), fill=tuple(color),
+                       outline=SWATCH_EDGE)
+        while name and font.getlength(name) > room - tx:
+            name = name[:-1]
+        draw.text((x + tx, ty), name, fill=TEXT, font=font, anchor="lm")
+
+
+def _render_view(pv, panel: Panel, size: tuple[int, int], view: View) -> np.ndarray:
+    """(h, w, 3) uint8 off-screen render of the panel's mesh and markers from ``view``."""
+    plotter = pv.Plotter(off_screen=True, window_size=size, border=False)
+    plotter.set_background(BACKGROUND)
+    if len(panel.triangles):
+        plotter.add_mesh(to_polydata(panel.vertices, panel.triangles, panel.colors), scalars="rgb", rgb=True,
+                         smooth_shading=False, lighting=True)
+    if panel.markers is not None and len(panel.markers):
+        plotter.add_mesh(pv.PolyData(np.asarray(panel.markers, dtype=np.float64)), color="black",
+                         point_size=10, render_points_as_spheres=True)
+    plotter.camera_position = view
+    plotter.camera.view_angle = VIEW_ANGLE_DEG
+    plotter.reset_camera_clipping_range()
+    image = np.asarray(plotter.screenshot(return_img=True))[..., :3]
+    plotter.close()
+    return image
+
+
 def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, int] = (640, 520),
-                  camera: tuple | None = None) -> Path:
-    """Render the panels side by side into one PNG at ``path`` (written atomically); returns the path."""
+                  cameras: np.ndarray | list[np.ndarray] | None = None) -> Path:
+    """Render the panels side by side into one PNG at ``path`` (written atomically); returns the path.
+
+    Every panel is seen from one view: from ``cameras`` ((N, 4, 4) camera-to-world poses of the recording,
+    ``view_from_cameras``) when given and not empty, else ``view_from_mesh`` of all the panels' meshes; either
+    frames the vertices and markers of all panels in the narrowest panel's view. Each panel is ``panel_size``
+    (width, height) pixels, laid out as ``panel_boxes`` says."""
+    from PIL import Image
+
     pv = _pyvista()
     path = Path(path)
-    plotter = pv.Plotter(off_screen=True, shape=(1, len(panels)),
-                         window_size=(panel_size[0] * len(panels), panel_size[1]), border=False)
-    all_vertices = np.concatenate([p.vertices for p in panels if len(p.vertices)] or [np.zeros((1, 3))])
-    cam = camera or _camera(all_vertices)
-    for i, panel in enumerate(panels):
-        plotter.subplot(0, i)
-        plotter.set_background("white")
-        if len(panel.triangles):
-            plotter.add_mesh(to_polydata(panel.vertices, panel.triangles, panel.colors), scalars="rgb", rgb=True,
-                             smooth_shading=False, lighting=True)
-        if panel.markers is not None and len(panel.markers):
-            plotter.add_mesh(pv.PolyData(np.asarray(panel.markers, dtype=np.float64)), color="black",
-                             point_size=10, render_points_as_spheres=True)
-        if panel.title:
-            plotter.add_text(panel.title, position="upper_edge", font_size=11, color="black")
-        if panel.legend:
-            plotter.add_legend([[name, np.asarray(c) / 255.0] for name, c in panel.legend], bcolor="white",
-                               face="rectangle", size=(0.34, 0.05 * min(len(panel.legend), 8) + 0.03),
-                               loc="upper left")
-        plotter.camera_position = cam
+    boxes = [panel_boxes(p, panel_size) for p in panels]
+    aspect = min((v.x1 - v.x0) / (v.y1 - v.y0) for v, _ in boxes)
+    offsets = np.cumsum([0] + [len(p.vertices) for p in panels])
+    triangles = np.concatenate([np.reshape(p.triangles, (-1, 3)) + o for p, o in zip(panels, offsets)])
+    points = np.concatenate([np.reshape(p.vertices, (-1, 3)) for p in panels]
+                            + [np.reshape(p.markers, (-1, 3)) for p in panels if p.markers is not None])
+    if not len(points):
+        points = np.zeros((1, 3))
+    if cameras is not None and len(cameras):
+        view = view_from_cameras(np.asarray(cameras), points, aspect)
+    else:
+        view = view_from_mesh(points, triangles, aspect)
+    canvas = Image.new("RGB", (panel_size[0] * len(panels), panel_size[1]), BACKGROUND)
+    for i, (panel, (box, strip)) in enumerate(zip(panels, boxes)):
+        x = i * panel_size[0]
+        image = _render_view(pv, panel, (box.x1 - box.x0, box.y1 - box.y0), view)
+        canvas.paste(Image.fromarray(image), (x + box.x0, box.y0))
+        _draw_labels(canvas, panel, strip, x, panel_size[0])
     tmp = path.with_name(f".{path.name}.tmp.png")
     path.parent.mkdir(parents=True, exist_ok=True)
-    plotter.screenshot(str(tmp))
-    plotter.close()
+    canvas.save(tmp, format="PNG")
     os.replace(tmp, path)
     return path

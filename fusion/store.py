@@ -10,7 +10,9 @@ Contents (format ``touchmap-map``, version ``FORMAT_VERSION``):
   fraction of the grid's size;
 - with the sparse layout, its table: ``ng_keys`` (m, 3) int32 and ``ng_a``, ``ng_kappa``, ``ng_b``,
   ``ng_gamma`` (m, k) float32;
-- the segment table and the drag records (``SEGMENT_ARRAYS``; the voxels' ids are the ``segment`` attribute).
+- the segment table and the drag records (``SEGMENT_ARRAYS``; the voxels' ids are the ``segment`` attribute);
+- ``cameras`` (c, 4, 4) float64: the camera-to-world pose of each integrated frame (``SemanticMap.cameras``),
+  which pictures of the map look from. Optional: a file without it loads with no cameras.
 
 Saving is atomic (``scenes.formats.files.atomic_write``). Loading reads every member's npy header first and checks
 dtype, shape and that the member's stored size matches them, then the masks' bit counts against the row counts,
@@ -38,7 +40,8 @@ from fusion.settings import MapSettings
 
 FORMAT = "touchmap-map"
 FORMAT_VERSION = 2
-"""2: voxel segments (grid attribute ``segment``) and the segment table with the drag records."""
+"""2: voxel segments (grid attribute ``segment``) and the segment table with the drag records; later the
+optional ``cameras``."""
 SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)),
                   "drag_segment": ("<i8", (None,)), "drag_look": ("<i8", (None,)), "drag_point": ("<f8", (None, 3)),
                   "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
@@ -64,6 +67,7 @@ def save_map(smap: SemanticMap, path: str | Path) -> Path:
         for name, v in zip(NG_NAMES, ng_values):
             arrays[f"ng_{name}"] = v.astype(np.float32)
     arrays.update(smap.segments.to_arrays())
+    arrays["cameras"] = np.asarray(smap.cameras, dtype=np.float64).reshape(-1, 4, 4)
     meta = {"format": FORMAT, "version": FORMAT_VERSION, "settings": smap.settings.to_dict(),
             "preset": smap.preset.to_dict(), "library": smap.library.to_dict(),
             "frames_integrated": smap.frames_integrated}
@@ -108,12 +112,15 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
                     _expect(members, f"ng_{name}", "<f4", (m, k), where)
             for name, (dtype, shape) in SEGMENT_ARRAYS.items():
                 _expect(members, name, dtype, tuple(k if e == "k" else e for e in shape), where)
+            if "cameras" in members:
+                _expect(members, "cameras", "<f8", (None, 4, 4), where)
             smap = SemanticMap(library, preset, block_count=max(n, DEFAULT_BLOCK_COUNT), device=device,
                                **settings.to_dict())
             _fill(smap, npz, masks, sparse, where)
             smap.segments = _segments(npz, k, where)
             _check_segment_ids(smap, npz, where)
             smap.frames_integrated = frames
+            smap.cameras = list(_checked(npz, "cameras", where)) if "cameras" in members else []
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
         if isinstance(e, InputError):
             raise

@@ -9,6 +9,7 @@ from typing import Any, overload
 import numpy as np
 
 from scenes.camera import Intrinsics
+from scenes.formats.files import FrameError
 
 
 @dataclass
@@ -36,15 +37,28 @@ class Frame:
 class LazyFrames(SequenceABC):
     """A read-only list of frames produced on access by ``load(i)``; poses and timestamps are known upfront.
 
+    ``faults`` {index: reason} names frames known to be bad before any pixel is decoded (a bad pose, an image
+    of the wrong size): accessing one raises ``FrameError(reason)``, so that a caller skips it as it skips a
+    frame that cannot be decoded, while the other frames keep their indices.
+
     Nothing is cached: iterating twice loads (or renders) every frame twice, and memory stays flat.
     """
 
-    def __init__(self, poses: np.ndarray, timestamps: np.ndarray, load: Callable[[int], Frame]):
+    def __init__(self, poses: np.ndarray, timestamps: np.ndarray, load: Callable[[int], Frame],
+                 faults: dict[int, str] | None = None):
         self.poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         self.timestamps = np.asarray(timestamps, dtype=np.float64).reshape(-1)
         if len(self.poses) != len(self.timestamps):
             raise ValueError("LazyFrames: poses and timestamps differ in length")
-        self._load = load
+        self.faults = dict(faults or {})
+        if any(not 0 <= i < len(self.poses) for i in self.faults):
+            raise ValueError("LazyFrames: a fault names a frame index out of range")
+        self._decode = load
+
+    def _load(self, i: int) -> Frame:
+        if i in self.faults:
+            raise FrameError(self.faults[i])
+        return self._decode(i)
 
     def __len__(self) -> int:
         return len(self.poses)

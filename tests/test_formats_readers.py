@@ -310,12 +310,6 @@ def _log_row(root: Path, pose: int, row: int, text: str) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def _scannet_pose(root: Path, n: int, change: Callable[[np.ndarray], None]) -> None:
-    T = np.loadtxt(root / "pose" / f"{n}.txt")
-    change(T)
-    np.savetxt(root / "pose" / f"{n}.txt", T)
-
-
 def _scannet_intrinsic(root: Path, i: int, j: int, value: float) -> None:
     K = np.loadtxt(root / "intrinsic" / "intrinsic_depth.txt")
     K[i, j] = value
@@ -348,7 +342,6 @@ BREAKS: dict[str, tuple[str, Callable[[Path], object], str]] = {
     # missing partners and counts
     "tum rgb without depth": ("tum", lambda f: (f / "depth.txt").unlink(), "depth.txt: missing"),
     "tum depth without rgb": ("tum", lambda f: (f / "rgb.txt").unlink(), "rgb.txt: missing"),
-    "tum listed file missing": ("tum", lambda f: (f / "depth" / TUM_IMG).unlink(), "missing (listed in depth.txt)"),
     "tum nothing associates": ("tum", _no_association, "no colour image has a depth image"),
     "redwood fewer depth": ("redwood", lambda f: (f / "depth/00001.png").unlink(), "2 depth images but"),
     "redwood depth without colour": ("redwood", lambda f: shutil.rmtree(f / "color"), "no colour folder"),
@@ -359,13 +352,9 @@ BREAKS: dict[str, tuple[str, Callable[[Path], object], str]] = {
     "scannet depth without colour": ("scannet", lambda f: (f / "color/10.jpg").unlink(),
                                      "frame 10 has no colour image"),
     # image sizes and kinds
-    "tum sizes differ": ("tum", lambda f: _imwrite(f / "rgb" / TUM_IMG, np.zeros((60, 80, 3), np.uint8)),
-                         "all images of a sequence must have the same size"),
     "redwood depth size differs": ("redwood", lambda f: [_imwrite(p, np.zeros((60, 80), np.uint16))
                                                          for p in (f / "depth").iterdir()],
                                    "registered at the same size"),
-    "scannet colour sizes differ": ("scannet", lambda f: _imwrite(f / "color/20.jpg", np.zeros((H, W, 3), np.uint8)),
-                                    "all images of a sequence must have the same size"),
     "tum 8-bit depth": ("tum", lambda f: _imwrite(f / "depth" / TUM_IMG, np.zeros((H, W), np.uint8)),
                         "depth images must be 16-bit grey"),
     "redwood RGB depth": ("redwood", lambda f: _imwrite(f / "depth/00002.png", np.zeros((H, W, 3), np.uint8)),
@@ -379,22 +368,10 @@ BREAKS: dict[str, tuple[str, Callable[[Path], object], str]] = {
                           "not a PNG file"),
     "scannet not a jpeg": ("scannet", lambda f: (f / "color/0.jpg").write_bytes(b"hello"), "not a JPEG file"),
     # poses
-    "tum nan pose": ("tum", lambda f: _set_line(f / "groundtruth.txt", 1, "0.033333 nan 0 0 0 0 0 1"), "NaN"),
-    "tum non-unit quaternion": ("tum", lambda f: _set_line(f / "groundtruth.txt", 1, "0.033333 0 0 0 0 0 0.5 0.5"),
-                                "not orthonormal"),
-    "redwood nan pose": ("redwood", lambda f: _log_row(f, 1, 0, "nan 0 0 0"), "pose 1 (line 6): NaN or infinite"),
-    "redwood inf pose": ("redwood", lambda f: _log_row(f, 2, 2, "0 0 1 inf"), "pose 2 (line 11): NaN or infinite"),
-    "redwood scaled rotation": ("redwood", lambda f: _log_row(f, 0, 0, "1.1 0 0 0"), "not orthonormal"),
-    "redwood bottom row": ("redwood", lambda f: _log_row(f, 0, 3, "0 0 1 1"), "bottom row is not 0 0 0 1"),
     "redwood bad log": ("redwood", lambda f: _log_row(f, 0, 0, "1 0 0"), "line 2: expected 4 numbers"),
     "redwood fewer poses": ("redwood", _fewer_poses, "2 poses but"),
     "redwood two logs": ("redwood", lambda f: shutil.copy(f / "trajectory.log", f / "other.log"),
                          "several .log trajectories"),
-    "scannet nan pose": ("scannet", lambda f: _scannet_pose(f, 10, lambda T: T.__setitem__((0, 3), np.nan)),
-                         "10.txt: NaN or infinite"),
-    "scannet reflection": ("scannet", lambda f: _scannet_pose(f, 20, lambda T: T.__setitem__((slice(0, 3), 0),
-                                                                                               -T[:3, 0])),
-                           "20.txt: the rotation is not orthonormal"),
     "scannet fewer poses": ("scannet", lambda f: (f / "pose/20.txt").unlink(), "frame 20 has no pose"),
     "scannet all poses invalid": ("scannet", lambda f: [np.savetxt(f / "pose" / f"{n}.txt", np.full((4, 4), -np.inf))
                                                         for n in SCANNET_NUMBERS], "every pose is invalid"),

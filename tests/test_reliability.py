@@ -65,25 +65,17 @@ CASES = {
     "unknown format": (lambda s: [shutil.rmtree(s), s.mkdir(), (s / "notes.txt").write_text("hi")], "unknown sequence layout"),
     "color without depth": (lambda s: shutil.rmtree(s / "depth"), "depth"),
     "depth without color": (lambda s: shutil.rmtree(s / "color"), "color"),
-    "images of different sizes": (lambda s: cv2.imwrite(str(s / "color" / "000003.png"),
-                                                        np.zeros((60, 80, 3), np.uint8)), "80x60"),
     "8-bit depth": (lambda s: cv2.imwrite(str(s / "depth" / "000002.png"), np.zeros((120, 160), np.uint8)), "8-bit"),
     "colour image as depth": (lambda s: cv2.imwrite(str(s / "depth" / "000002.png"),
                                                     np.zeros((120, 160, 3), np.uint16)), "depth"),
     "not an image": (lambda s: (s / "color" / "000001.png").write_text("hello"), "png"),
-    "NaN in poses": (lambda s: (s / "poses.txt").write_text("\n".join(
-        l if i != 2 else " ".join(l.split()[:4] + ["nan"] + l.split()[5:]) for i, l in enumerate(_pose_lines(s)))),
-        "nan"),
-    "not a rotation": (lambda s: (s / "poses.txt").write_text("\n".join(
-        l if i != 2 else " ".join(l.split()[:4] + ["0.9", "0.9", "0.9", "0.9"]) for i, l in
-        enumerate(_pose_lines(s)))), "rotation"),
+    "every pose NaN": (lambda s: (s / "poses.txt").write_text("\n".join(
+        " ".join(l.split()[:4] + ["nan"] + l.split()[5:]) for l in _pose_lines(s))), "every one of"),
     "fewer poses than frames": (lambda s: (s / "poses.txt").write_text("\n".join(_pose_lines(s)[:-2])), "poses"),
     "intrinsics missing": (lambda s: (s / "intrinsics.json").unlink(), "intrinsics"),
     "zero focal length": (lambda s: _set_intrinsics(s, fx=0), "focal"),
     "negative focal length": (lambda s: _set_intrinsics(s, fy=-5), "focal"),
     "principal point outside": (lambda s: _set_intrinsics(s, cx=500.0), "principal point"),
-    "label index outside the library": (lambda s: cv2.imwrite(str(s / "labels" / "000000.png"),
-                                                              np.full((120, 160), 200, np.uint8)), "not an index"),
 }
 
 
@@ -111,6 +103,34 @@ def test_bad_frames_are_skipped_and_counted(seq, tmp_path):
     skipped = json.loads((out / "summary.json").read_text())["frames"]["skipped"]
     assert [s["frame"] for s in skipped] == [4, 7]
     assert "depth" in skipped[0]["reason"] and "000007.png" in skipped[1]["reason"]
+
+
+ONE_FRAME_CASES = {
+    "an image of another size": (lambda s: cv2.imwrite(str(s / "color" / "000003.png"),
+                                                       np.zeros((60, 80, 3), np.uint8)), 3, "80x60"),
+    "a NaN pose": (lambda s: (s / "poses.txt").write_text("\n".join(
+        l if i != 2 else " ".join(l.split()[:4] + ["nan"] + l.split()[5:]) for i, l in enumerate(_pose_lines(s)))),
+        1, "nan"),  # poses.txt's line 2 (after its header) is frame 1
+    "a pose that is not a rotation": (lambda s: (s / "poses.txt").write_text("\n".join(
+        l if i != 2 else " ".join(l.split()[:4] + ["0.9", "0.9", "0.9", "0.9"]) for i, l in
+        enumerate(_pose_lines(s)))), 1, "quaternion"),
+    "a label index outside the library": (lambda s: cv2.imwrite(str(s / "labels" / "000005.png"),
+                                                                np.full((120, 160), 200, np.uint8)), 5, "not an index"),
+}
+
+
+@pytest.mark.parametrize("case", list(ONE_FRAME_CASES))
+def test_a_fault_of_one_frame_skips_that_frame_with_its_reason(case, seq, tmp_path):
+    """Issue 13 item 5: a fault confined to one frame skips it; the others are mapped."""
+    damage, frame, contains = ONE_FRAME_CASES[case]
+    damage(seq)
+    out = tmp_path / "out"
+    assert app.main([str(a) for a in process(seq, out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    skipped = summary["frames"]["skipped"]
+    assert [s["frame"] for s in skipped] == [frame]
+    assert contains in skipped[0]["reason"].lower()
+    assert summary["frames"]["used"] == summary["frames"]["total"] - 1
 
 
 def test_index_path_leading_outside_the_sequence(cone_small, tmp_path, capsys):

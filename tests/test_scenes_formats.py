@@ -104,9 +104,7 @@ BREAKS = {
     "principal point outside": (lambda f: _edit_json(f / "intrinsics.json", _set("cy", 70.0)),
                                 "principal point (cx, cy) = (39.5, 70) lies outside the 80x60 image"),
     "short pose line": (lambda f: _poses_line(f, "0.1 1 2 3 0 0 0"), "line 3: expected 8 numbers"),
-    "nan pose": (lambda f: _poses_line(f, "0.1 nan 2 3 0 0 0 1"), "line 3: NaN"),
     "word in pose": (lambda f: _poses_line(f, "0.1 x 2 3 0 0 0 1"), "line 3: not a number"),
-    "non-unit quaternion": (lambda f: _poses_line(f, "0.1 1 2 3 0 0 0.5 0.5"), "not orthonormal"),
     "extra pose": (lambda f: _append(f / "poses.txt", "9 0 0 0 0 0 0 1\n"), "3 images but"),
     "missing color image": (lambda f: (f / "color/000001.png").unlink(), "missing 000001.png"),
     "missing depth folder": (lambda f: shutil.rmtree(f / "depth"), "depth: missing"),
@@ -148,7 +146,7 @@ def test_reader_rejects_at_frame_load(written, tmp_path: Path) -> None:
     seq.frames[0]
     with pytest.raises(FrameError, match="cannot decode"):
         seq.frames[1]
-    with pytest.raises(InputError, match="label 200"):
+    with pytest.raises(FrameError, match="label 200"):
         seq.frames[2]
     with pytest.raises(InputError, match="no such directory"):
         read_sequence(dst / "nope")

@@ -8,6 +8,10 @@ and read by ``read_sequence`` (layout in scenes/README.md).
     instances/NNNNNN.png 16-bit instance id, 0 = background (optional)
     materials.json    list of material names     probes.json        see scenes.formats.probes
     ground_truth.json {"scene": name, "instances": [...]} (optional)
+
+A frame known to be bad before decoding (a pose line that is not rigid, an image of another size than the
+others) keeps its number, since probes.json refers to frames by index: it is a fault of the ``LazyFrames``
+(loading it raises ``FrameError``, which a caller skips) and its pose is NaN.
 """
 from __future__ import annotations
 
@@ -25,13 +29,15 @@ import numpy as np
 
 from inference.errors import InputError
 from scenes.camera import Intrinsics
-from scenes.formats.common import (check_poses, load_color, load_depth, open_folder, read_intrinsics_file,
+from scenes.formats.common import (FolderFrames, ReadReport, check_frame_shape, common_size, depth_scale_given,
+                                   load_color, load_depth, open_folder, pose_faults, read_intrinsics_file,
                                    unknown_poses, write_intrinsics_file)
-from scenes.formats.files import (PNG_GRAY, PNG_RGB, PNG_RGBA, atomic_write_bytes, atomic_write_json,
-                                  data_lines, decode_image, png_header, read_json, write_depth_png, write_png)
+from scenes.formats.files import (PNG_GRAY, PNG_RGB, PNG_RGBA, FrameError, PngHeader, atomic_write_bytes,
+                                  atomic_write_json, data_lines, decode_image, png_header, read_json,
+                                  write_depth_png, write_png)
 from scenes.formats.probes import parse_probes
 from scenes.poses import matrix_to_quaternion, quaternion_to_matrix
-from scenes.sequence import Frame, LazyFrames, Sequence
+from scenes.sequence import Frame, Sequence
 
 DEPTH_SCALE = 1000.0
 """Stored depth units per metre that ``write_sequence`` uses unless the sequence says otherwise."""
@@ -109,8 +115,7 @@ def write_sequence(seq: Sequence, folder: str | Path) -> Path:
                 (root / sub).mkdir(exist_ok=True)
         elif _layers(f) != layers:
             raise ValueError(f"frame {i}: labels/instances present in some frames but not in others")
-        if f.color.shape != (intr.height, intr.width, 3) or f.depth.shape != (intr.height, intr.width):
-            raise ValueError(f"frame {i}: image size does not match the intrinsics {intr.width}x{intr.height}")
+        check_frame_shape(i, f, intr)
         _write_frame(root, i, f, scale)
         lines.append(pose_line(f"{f.timestamp:.6f}", f.pose))
     for sub in _IMAGES:
@@ -129,11 +134,13 @@ def write_sequence(seq: Sequence, folder: str | Path) -> Path:
 
 # ----------------------------------------------------------------------------------------------- reading
 
-def read_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(timestamps (N,), camera-to-world poses (N, 4, 4)) from a TUM-format trajectory file.
+def read_poses(path: Path) -> tuple[np.ndarray, np.ndarray, dict[int, str]]:
+    """(timestamps (N,), camera-to-world poses (N, 4, 4), {row: reason} for the bad poses) from a TUM-format
+    trajectory file.
 
-    Blank lines and lines starting with '#' are skipped; any other line must hold 8 finite numbers with a
-    unit quaternion (within ``ROTATION_TOLERANCE``, see ``check_poses``).
+    Blank lines and lines starting with '#' are skipped; any other line must hold 8 numbers, the timestamp
+    finite. A pose that is not finite or whose quaternion is not of unit norm (within ``ROTATION_TOLERANCE``,
+    see ``pose_faults``) is a fault of its row, its pose NaN; if every pose is bad, ``InputError``.
     """
     rows, names = [], []
     for lineno, s in data_lines(path):
@@ -158,8 +165,9 @@ def read_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
     poses = np.tile(np.eye(4), (len(a), 1, 1))
     poses[:, :3, :3] = quaternion_to_matrix(np.where(usable[:, None], q, [0.0, 0.0, 0.0, 1.0]))
     poses[:, :3, 3] = a[:, 1:4]
-    check_poses(poses, names, quaternions=q)
-    return a[:, 0], poses
+    faults = pose_faults(poses, names, quaternions=q)
+    poses[list(faults)] = np.nan
+    return a[:, 0], poses, faults
 
 
 _UNPOSED_FPS = 30.0
@@ -192,13 +200,34 @@ def _list_frames(folder: Path, n: int, poses_path: Path) -> None:
                          else f"{folder}: {len(numbers)} images but color/ has {n}")
 
 
-def _check_header(path: Path, sub: str, intr: Intrinsics) -> None:
+def _check_header(path: Path, sub: str) -> PngHeader:
+    """The header of an image of folder ``sub``, checked to be of the kind that folder holds."""
     _, allowed, describe = _IMAGES[sub]
     h = png_header(path)
     if (h.bit_depth, h.color_type) not in allowed:
         raise InputError(f"{path}: is {h.describe()}; {sub} images must be {describe}")
-    if (h.width, h.height) != (intr.width, intr.height):
-        raise InputError(f"{path}: is {h.width}x{h.height} but intrinsics.json says {intr.width}x{intr.height}")
+    return h
+
+
+def _size_faults(d: Path, sub: str, n: int, intr: Intrinsics) -> dict[int, str]:
+    """{frame: reason} for the images of ``d`` (folder ``sub``, frames 0..n-1) whose size differs from most;
+    the size most have must be the one intrinsics.json says."""
+    paths = [d / frame_name(i) for i in range(n)]
+    size, odd = common_size(paths, lambda p: _check_header(p, sub))
+    if size != (intr.width, intr.height):
+        raise InputError(f"{d}: most images are {size[0]}x{size[1]} but intrinsics.json says "
+                         f"{intr.width}x{intr.height}")
+    return odd
+
+
+def _index_image(path: Path, dtypes: tuple[type, ...], size: tuple[int, int]) -> np.ndarray:
+    """A decoded label or instance image, which must be single-channel of one of ``dtypes`` and ``size``;
+    otherwise ``FrameError`` (the frame is skipped)."""
+    img = decode_image(path)
+    if img.dtype not in dtypes or img.shape != (size[1], size[0]):
+        raise FrameError(f"{path}: decoded as {img.dtype} {img.shape}; expected a single-channel "
+                         f"{'/'.join(np.dtype(t).name for t in dtypes)} {size[0]}x{size[1]} image")
+    return img
 
 
 def _read_materials(path: Path) -> list[str]:
@@ -220,22 +249,26 @@ def _read_ground_truth(path: Path) -> list[dict[str, Any]]:
     return g["instances"]
 
 
-def read_sequence(folder: str | Path) -> Sequence:
+def read_sequence(folder: str | Path, depth_scale: float | None = None) -> Sequence:
     """Check and open a canonical folder; frames are decoded when accessed.
 
     Everything but pixel data is checked here (files present and consecutively numbered, counts matching the
-    poses, PNG sizes and bit depths, poses, probes); a frame's pixels are checked when it is loaded. Every
-    problem raises ``InputError`` naming the file.
+    poses, PNG sizes and bit depths, poses, probes); a frame's pixels are checked when it is loaded. A
+    problem of the folder raises ``InputError`` naming the file; a frame whose pose line is not rigid or one
+    of whose images has another size than most (which must be the size intrinsics.json says) becomes a fault
+    (see the module docstring); loading a frame whose label or instance image is bad raises ``FrameError``.
+    ``depth_scale`` (stored units per metre) replaces intrinsics.json's where given.
     """
     root = open_folder(folder)
-    intr, depth_scale = read_intrinsics_file(root / "intrinsics.json", require_depth_scale=True)
+    intr, file_scale = read_intrinsics_file(root / "intrinsics.json", require_depth_scale=True)
+    scale, notes = depth_scale_given(depth_scale, file_scale, DEPTH_SCALE, str(root / "intrinsics.json"))
     poses_path = root / "poses.txt"
     if poses_path.exists():
-        timestamps, poses = read_poses(poses_path)
+        timestamps, poses, faults = read_poses(poses_path)
         n = len(poses)
     else:  # a recording without a trajectory: the frames are counted, their poses unknown (the app tracks)
         n = _count_frames(root / "color")
-        timestamps, poses = np.arange(n) / _UNPOSED_FPS, unknown_poses(n)
+        timestamps, poses, faults = np.arange(n) / _UNPOSED_FPS, unknown_poses(n), {}
     present = []
     for sub, (required, _, _) in _IMAGES.items():
         d = root / sub
@@ -244,9 +277,14 @@ def read_sequence(folder: str | Path) -> Sequence:
                 raise InputError(f"{d}: missing (a sequence needs color/ and depth/ images)")
             continue
         _list_frames(d, n, poses_path)
-        for i in range(n):
-            _check_header(d / frame_name(i), sub, intr)
+        faults = {**_size_faults(d, sub, n, intr), **faults}
         present.append(sub)
+    if len(faults) == n:
+        raise InputError(f"{faults[0]}; every frame of {root} is bad, so there is nothing to map")
+    poses[list(faults)] = np.nan
+    if faults:
+        notes += (f"{len(faults)} bad frame(s) known before decoding, skipped when loaded: "
+                  f"{', '.join(map(str, sorted(faults)))}",)
     materials = _read_materials(root / "materials.json") if (root / "materials.json").exists() else []
     if "labels" in present and not materials:
         raise InputError(f"{root / 'labels'}: label images need {root / 'materials.json'} to name the classes")
@@ -260,21 +298,22 @@ def read_sequence(folder: str | Path) -> Sequence:
     def load(i: int) -> Frame:
         name = frame_name(i)
         color = load_color(root / "color" / name, size)
-        depth = load_depth(root / "depth" / name, depth_scale, size)
+        depth = load_depth(root / "depth" / name, scale, size)
         labels = instances_img = None
         if "labels" in present:
-            labels = decode_image(root / "labels" / name)
+            labels = _index_image(root / "labels" / name, (np.uint8,), size)
             bad = (labels >= len(materials)) & (labels != UNKNOWN_LABEL)
             if bad.any():
-                raise InputError(f"{root / 'labels' / name}: label {int(labels[bad][0])} is not an index into "
+                raise FrameError(f"{root / 'labels' / name}: label {int(labels[bad][0])} is not an index into "
                                  f"materials.json ({len(materials)} materials) nor {UNKNOWN_LABEL} (unknown)")
         if "instances" in present:
-            instances_img = decode_image(root / "instances" / name).astype(np.uint16)
+            instances_img = _index_image(root / "instances" / name, (np.uint16, np.uint8), size).astype(np.uint16)
         return Frame(color=color, depth=depth, labels=labels, instances=instances_img, pose=poses[i].copy(),
                      timestamp=float(timestamps[i]))
 
-    return Sequence(intrinsics=intr, frames=LazyFrames(poses, timestamps, load), materials=materials,
-                    instances=instances, probes=probes, scene=None, name=root.name, depth_scale=depth_scale)
+    frames = FolderFrames(poses, timestamps, load, ReadReport(notes=notes), faults)
+    return Sequence(intrinsics=intr, frames=frames, materials=materials, instances=instances, probes=probes,
+                    scene=None, name=root.name, depth_scale=scale)
 
 
 def write_sequence_folder(seq: Sequence, folder: str | Path,

@@ -1,9 +1,13 @@
-"""What the dataset readers (TUM, Redwood, ScanNet) share: the per-frame error, the report of frames left out,
-unknown poses, and the checks of folders, index paths, image headers, intrinsics and poses they all make
-before any pixel is decoded, plus frame loading.
+"""What the sequence readers (canonical, TUM, Redwood, ScanNet, 7-Scenes) share: the report of frames left
+out, unknown poses, the checks of folders, index paths, image headers, intrinsics, depth scales and poses
+they all make before any pixel is decoded, plus frame loading.
 
-Every check raises ``InputError`` with one line that starts with the offending file; decoding a frame's
-pixels raises ``FrameError`` so that a caller can skip that frame and go on.
+A problem of the whole recording raises ``InputError`` with one line that starts with the offending file.
+A problem confined to one frame (its pose is not rigid, its image has another size than most) makes that
+frame a fault: the dataset readers leave it out and list it as ``Skipped`` in their ``ReadReport``, the
+canonical reader keeps the frame numbering and marks it in ``LazyFrames.faults``; only when no frame is left
+is it an ``InputError``. Decoding a frame's pixels raises ``FrameError`` so that a caller can skip that frame
+and go on.
 """
 from __future__ import annotations
 
@@ -18,8 +22,8 @@ import numpy as np
 
 from inference.errors import InputError
 from scenes.camera import Intrinsics
-from scenes.formats.files import (FrameError, atomic_write_json, decode_image, png_header, read_json,
-                                  read_text)
+from scenes.formats.files import (FrameError, PngHeader, atomic_write_json, decode_image, png_header,
+                                  read_json, read_text)
 from scenes.poses import rotation_error
 from scenes.sequence import Frame, LazyFrames, Sequence
 
@@ -52,11 +56,11 @@ class ReadReport:
 
 
 class FolderFrames(LazyFrames):
-    """``LazyFrames`` read from a dataset folder, carrying the reader's ``ReadReport``."""
+    """``LazyFrames`` read from a sequence folder, carrying the reader's ``ReadReport``."""
 
     def __init__(self, poses: np.ndarray, timestamps: np.ndarray, load: Callable[[int], Frame],
-                 report: ReadReport):
-        super().__init__(poses, timestamps, load)
+                 report: ReadReport, faults: dict[int, str] | None = None):
+        super().__init__(poses, timestamps, load, faults)
         self.report = report
 
 
@@ -71,9 +75,25 @@ def unknown_poses(n: int) -> np.ndarray:
 
 
 def has_poses(seq: Sequence) -> bool:
-    """Whether every frame of ``seq`` has a known pose (a reader without a trajectory gives NaN poses)."""
+    """Whether every frame of ``seq`` has a known pose (a reader without a trajectory gives NaN poses),
+    frames known to be bad (``LazyFrames.faults``, skipped when loaded) aside; False if no other is left."""
     poses = seq.poses
-    return len(poses) > 0 and bool(np.isfinite(poses).all())
+    usable = np.ones(len(poses), dtype=bool)
+    if isinstance(seq.frames, LazyFrames):
+        usable[list(seq.frames.faults)] = False
+    return bool(usable.any()) and bool(np.isfinite(poses[usable]).all())
+
+
+def leave_out(items: SequenceABC[str], faults: dict[int, str], where: str) -> tuple[np.ndarray, list[Skipped]]:
+    """(indices of the frames kept, ascending; a ``Skipped`` for each of ``faults`` {index: reason}) for the
+    frames named by ``items`` (not empty). If no frame is left, ``InputError`` names ``where`` and the first
+    fault."""
+    keep = np.setdiff1d(np.arange(len(items)), np.fromiter(faults, dtype=np.int64, count=len(faults)))
+    skipped = [Skipped(items[i], faults[i]) for i in sorted(faults)]
+    if not keep.size:
+        raise InputError(f"{where}: no usable frame is left ({len(skipped)} left out, the first "
+                         f"{skipped[0].item}: {skipped[0].reason})")
+    return keep, skipped
 
 
 # ------------------------------------------------------------------------------------------ folders, text
@@ -117,16 +137,17 @@ def list_images(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
     return files
 
 
-def read_matrix(path: Path) -> np.ndarray:
-    """A 4x4 float64 matrix written as 16 whitespace-separated numbers (inf and nan are parsed, not checked)."""
+def read_matrix(path: Path, size: int = 4) -> np.ndarray:
+    """A ``size`` x ``size`` float64 matrix written as whitespace-separated numbers (inf and nan are parsed,
+    not checked)."""
     tokens = read_text(path).split()
     try:
         values = np.array(tokens, dtype=np.float64)
     except ValueError:
         raise InputError(f"{path}: not a number in the matrix") from None
-    if values.size != 16:
-        raise InputError(f"{path}: expected a 4x4 matrix (16 numbers), got {values.size}")
-    return values.reshape(4, 4)
+    if values.size != size * size:
+        raise InputError(f"{path}: expected a {size}x{size} matrix ({size * size} numbers), got {values.size}")
+    return values.reshape(size, size)
 
 
 # ---------------------------------------------------------------------------------------------- headers
@@ -205,25 +226,29 @@ def depth_info(path: Path) -> ImageInfo:
     return info
 
 
-def common_size(paths: SequenceABC[Path], info: Callable[[Path], ImageInfo]) -> tuple[int, int]:
-    """(width, height) shared by all ``paths`` (each checked by ``info``); a different size raises."""
+def common_size(paths: SequenceABC[Path],
+                info: Callable[[Path], ImageInfo | PngHeader]) -> tuple[tuple[int, int], dict[int, str]]:
+    """((width, height) that most of ``paths`` (not empty) have, the earliest such size on a tie;
+    {index: reason} for the images of another size, whose frames are to be left out). Each header is checked
+    by ``info``."""
     sizes = np.array([(h.width, h.height) for h in map(info, paths)], dtype=np.int64).reshape(-1, 2)
-    bad = np.flatnonzero((sizes != sizes[0]).any(axis=1))
-    if bad.size:
-        (w, h), (w0, h0) = sizes[bad[0]], sizes[0]
-        raise InputError(f"{paths[bad[0]]}: is {w}x{h} but {paths[0]} is {w0}x{h0}; "
-                         f"all images of a sequence must have the same size")
-    return int(sizes[0, 0]), int(sizes[0, 1])
+    values, first, counts = np.unique(sizes, axis=0, return_index=True, return_counts=True)
+    w, h = values[np.lexsort((first, -counts))[0]]
+    odd = np.flatnonzero((sizes != (w, h)).any(axis=1))
+    return (int(w), int(h)), {int(i): f"{paths[i]}: is {sizes[i, 0]}x{sizes[i, 1]} but most images of the "
+                                      f"sequence are {w}x{h}; this frame is left out" for i in odd}
 
 
-def matched_size(colors: SequenceABC[Path], depths: SequenceABC[Path]) -> tuple[int, int]:
-    """(width, height) of registered colour and depth images, which must all be the same size."""
-    size = common_size(colors, color_info)
-    depth_size = common_size(depths, depth_info)
+def matched_size(colors: SequenceABC[Path], depths: SequenceABC[Path]) -> tuple[tuple[int, int], dict[int, str]]:
+    """((width, height) of registered colour and depth images, {index: reason} for the frames whose colour
+    or depth image has another size), see ``common_size``. Colour and depth of most frames must agree."""
+    size, odd = common_size(colors, color_info)
+    depth_size, odd_depth = common_size(depths, depth_info)
     if depth_size != size:
-        raise InputError(f"{depths[0]}: is {depth_size[0]}x{depth_size[1]} but {colors[0]} is {size[0]}x{size[1]}; "
-                         f"colour and depth must be registered at the same size")
-    return size
+        raise InputError(f"{depths[0]}: most depth images are {depth_size[0]}x{depth_size[1]} but most colour "
+                         f"images (such as {colors[0]}) are {size[0]}x{size[1]}; colour and depth must be "
+                         f"registered at the same size")
+    return size, {**odd_depth, **odd}
 
 
 # ---------------------------------------------------------------------------------------------- decoding
@@ -240,12 +265,14 @@ def load_color(path: Path, size: tuple[int, int]) -> np.ndarray:
     return rgb
 
 
-def load_depth(path: Path, depth_scale: float, size: tuple[int, int]) -> np.ndarray:
+def load_depth(path: Path, depth_scale: float, size: tuple[int, int], invalid: int | None = None) -> np.ndarray:
     """(H, W) float32 metres (0 invalid) from a 16-bit depth PNG of ``size`` storing ``depth_scale`` units
-    per metre."""
+    per metre; stored 0, and ``invalid`` where the format marks missing depth with another value, give 0."""
     img = decode_image(path)
     if img.dtype != np.uint16 or img.shape != (size[1], size[0]):
         raise FrameError(f"{path}: decoded as {img.dtype} {img.shape}; expected 16-bit {size[0]}x{size[1]}")
+    if invalid is not None:
+        img = np.where(img == invalid, np.uint16(0), img)
     return img.astype(np.float32) / np.float32(depth_scale)
 
 
@@ -278,6 +305,34 @@ def make_intrinsics(where: str, width: object, height: object, fx: object, fy: o
             raise InputError(f"{where}: focal lengths must be > 0 ({key!r} must be > 0, got {v:g})")
     intr = Intrinsics(width, height, float(fx), float(fy), float(cx), float(cy))
     return check_principal_point(intr, where)
+
+
+def matrix_intrinsics(K: np.ndarray, size: tuple[int, int], where: str) -> Intrinsics:
+    """``Intrinsics`` for images of ``size`` (width, height) from the 3x3 camera matrix ``K`` read from
+    ``where``: finite, with the last row 0 0 1 (see ``make_intrinsics`` for the other checks)."""
+    if not np.isfinite(K).all():
+        raise InputError(f"{where}: NaN or infinite value in the camera matrix")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        raise InputError(f"{where}: not a camera matrix (its last row is not 0 0 1)")
+    return make_intrinsics(where, size[0], size[1], float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
+                           float(K[1, 2]))
+
+
+def depth_scale_given(given: float | None, found: float | None, default: float,
+                      source: str) -> tuple[float, tuple[str, ...]]:
+    """(stored depth units per metre, report notes): ``given`` (a finite number > 0) where it is not None,
+    else ``found``, read from ``source``, where it is not None, else the format's ``default``. The note says
+    when ``given`` replaced another value."""
+    scale, origin = (default, "the format's default") if found is None else (found, source)
+    if given is None:
+        return scale, ()
+    if not _is_number(given) or given <= 0:
+        raise InputError(f"depth scale: must be a finite number > 0 (stored depth units per metre, e.g. 1000 "
+                         f"for millimetres), got {given!r}")
+    if float(given) == scale:
+        return scale, ()
+    return float(given), (f"depth scale: {float(given):g} units per metre as given, instead of {scale:g} "
+                          f"({origin})",)
 
 
 def read_intrinsics_file(path: Path, require_depth_scale: bool = False) -> tuple[Intrinsics, float | None]:
@@ -339,12 +394,20 @@ def check_image_size(intr: Intrinsics, size: tuple[int, int], image: Path, sourc
                          f"{intr.width}x{intr.height}")
 
 
+def check_frame_shape(i: int, frame: Frame, intr: Intrinsics) -> None:
+    """For writers: raise ``ValueError`` unless frame ``i``'s colour and depth have the size ``intr`` says."""
+    if frame.color.shape != (intr.height, intr.width, 3) or frame.depth.shape != (intr.height, intr.width):
+        raise ValueError(f"frame {i}: image size does not match the intrinsics {intr.width}x{intr.height}")
+
+
 # ------------------------------------------------------------------------------------------------- poses
 
-def check_poses(poses: np.ndarray, names: SequenceABC[str], quaternions: np.ndarray | None = None) -> None:
-    """Raise for the first of the (N, 4, 4) camera-to-world ``poses`` that is not rigid, naming it by
-    ``names[i]``: a NaN or infinite entry, a bottom row other than 0 0 0 1, or a 3x3 block that is not a
-    rotation (orthonormal with determinant +1, within ``ROTATION_TOLERANCE``).
+def pose_faults(poses: np.ndarray, names: SequenceABC[str],
+                quaternions: np.ndarray | None = None) -> dict[int, str]:
+    """{i: reason} for each of the (N, 4, 4) camera-to-world ``poses`` that is not rigid, the reason starting
+    with ``names[i]``: a NaN or infinite entry, a bottom row other than 0 0 0 1, or a 3x3 block that is not
+    a rotation (orthonormal with determinant +1, within ``ROTATION_TOLERANCE``). Such a frame is left out;
+    when every one of N > 0 poses is bad, ``InputError`` says so (there is nothing to map).
 
     ``quaternions`` (N, 4), where the rotations were read as quaternions qx qy qz qw: each must also be finite
     and of unit norm (within ``ROTATION_TOLERANCE``), the rotation made from it being orthonormal anyway.
@@ -360,16 +423,19 @@ def check_poses(poses: np.ndarray, names: SequenceABC[str], quaternions: np.ndar
     safe = np.where(finite[:, None, None], poses, np.eye(4))
     bottom = np.abs(safe[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > ROTATION_TOLERANCE
     error = rotation_error(safe[:, :3, :3])
-    bad = np.flatnonzero(~finite | ~unit | bottom | (error > ROTATION_TOLERANCE))
-    if not bad.size:
-        return
-    i = bad[0]
-    if not finite[i]:
-        raise InputError(f"{names[i]}: NaN or infinite value in the pose")
-    if not unit[i]:
-        raise InputError(f"{names[i]}: the quaternion has norm {norm[i]:.6g}, so the rotation is not orthonormal "
-                         f"(expected a unit quaternion qx qy qz qw)")
-    if bottom[i]:
-        raise InputError(f"{names[i]}: the pose's bottom row is not 0 0 0 1")
-    raise InputError(f"{names[i]}: the rotation is not orthonormal with determinant +1 "
-                     f"(error {error[i]:.3g} > {ROTATION_TOLERANCE:g})")
+    faults: dict[int, str] = {}
+    for i in np.flatnonzero(~finite | ~unit | bottom | (error > ROTATION_TOLERANCE)):
+        if not finite[i]:
+            problem = "NaN or infinite value in the pose"
+        elif not unit[i]:
+            problem = (f"the quaternion has norm {norm[i]:.6g}, so the rotation is not orthonormal (expected a "
+                       f"unit quaternion qx qy qz qw)")
+        elif bottom[i]:
+            problem = "the pose's bottom row is not 0 0 0 1"
+        else:
+            problem = (f"the rotation is not orthonormal with determinant +1 (error {error[i]:.3g} > "
+                       f"{ROTATION_TOLERANCE:g})")
+        faults[int(i)] = f"{names[i]}: {problem}"
+    if faults and len(faults) == len(poses):
+        raise InputError(f"{faults[0]}; every one of the {len(poses)} poses is bad, so there is nothing to map")
+    return faults

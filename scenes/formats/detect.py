@@ -2,10 +2,12 @@
 
 Detection goes by the files present, in this order:
 
-    canonical  intrinsics.json and poses.txt (or intrinsics.json and no .log trajectory: no poses)
-    tum        rgb.txt or depth.txt
-    scannet    pose/ or intrinsic/
-    redwood    depth/ or a colour folder (color/, image/, rgb/)
+    canonical    intrinsics.json and poses.txt (or intrinsics.json and no .log trajectory: no poses)
+    tum          rgb.txt or depth.txt
+    scannet      pose/ or intrinsic/
+    redwood      depth/ or a colour folder (color/, image/, rgb/)
+    sevenscenes  frame-NNNNNN.depth.png or frame-NNNNNN.color.* images, or camera-intrinsics.txt
+                 (7-Scenes, 3DMatch)
 
 Each test asks for the files that no later format has, so that a folder missing a file still goes to the
 reader that can say which file is missing.
@@ -20,12 +22,14 @@ from scenes.formats.canonical import read_sequence
 from scenes.formats.common import has_poses, open_folder, read_report
 from scenes.formats.redwood import COLOR_DIRS, read_redwood
 from scenes.formats.scannet import read_scannet
+from scenes.formats.sevenscenes import looks_like_sevenscenes, read_sevenscenes
 from scenes.formats.tum import read_tum
 from scenes.sequence import Sequence
 
-FORMATS = ("canonical", "tum", "redwood", "scannet")
+FORMATS = ("canonical", "tum", "redwood", "scannet", "sevenscenes")
 _LOOKED_FOR = ("intrinsics.json + poses.txt (canonical), rgb.txt + depth.txt (TUM), color/ + depth/ + pose/ + "
-               "intrinsic/ (ScanNet), color/ or image/ or rgb/ + depth/ (Redwood)")
+               "intrinsic/ (ScanNet), color/ or image/ or rgb/ + depth/ (Redwood), frame-NNNNNN.color.png + "
+               "frame-NNNNNN.depth.png (7-Scenes / 3DMatch, a seq-NN folder)")
 
 __all__ = ["FORMATS", "detect_format", "has_poses", "read_any", "read_report"]
 
@@ -44,15 +48,19 @@ def detect_format(folder: str | Path) -> str:
         return "canonical"  # without poses.txt: a recording with no trajectory
     if any((root / d).is_dir() for d in ("depth", *COLOR_DIRS)):
         return "redwood"
+    if looks_like_sevenscenes(root):
+        return "sevenscenes"
     raise InputError(f"{root}: unknown sequence layout; looked for {_LOOKED_FOR}")
 
 
-def read_any(folder: str | Path, format: str = "auto",
-             intrinsics: Intrinsics | str | Path | None = None) -> tuple[Sequence, str]:
+def read_any(folder: str | Path, format: str = "auto", intrinsics: Intrinsics | str | Path | None = None,
+             depth_scale: float | None = None) -> tuple[Sequence, str]:
     """(sequence, format) for ``folder`` read as ``format`` ("auto" detects it; see ``detect_format``).
 
-    ``intrinsics`` (an ``Intrinsics`` or a JSON file) replaces the camera of the TUM, Redwood and ScanNet
-    readers; a canonical folder has its own, and passing one for it raises ``InputError``.
+    ``intrinsics`` (an ``Intrinsics`` or a JSON file) replaces the camera of the TUM, Redwood, ScanNet and
+    7-Scenes readers; a canonical folder has its own, and passing one for it raises ``InputError``.
+    ``depth_scale`` (stored depth units per metre, e.g. 1000 for millimetres) replaces the format's default
+    and any file's value (``Sequence.depth_scale`` reflects it, and the report notes it).
     """
     if format != "auto" and format not in FORMATS:
         raise InputError(f"unknown format {format!r}; choose auto or one of {', '.join(FORMATS)}")
@@ -62,6 +70,7 @@ def read_any(folder: str | Path, format: str = "auto",
         if intrinsics is not None:
             raise InputError(f"{Path(folder) / 'intrinsics.json'}: a canonical folder has its own intrinsics; "
                              f"edit that file instead of passing intrinsics")
-        return read_sequence(folder), fmt
-    reader = {"tum": read_tum, "redwood": read_redwood, "scannet": read_scannet}[fmt]
-    return reader(folder, intrinsics=intrinsics), fmt
+        return read_sequence(folder, depth_scale=depth_scale), fmt
+    readers = {"tum": read_tum, "redwood": read_redwood, "scannet": read_scannet, "sevenscenes": read_sevenscenes}
+    reader = readers[fmt]
+    return reader(folder, intrinsics=intrinsics, depth_scale=depth_scale), fmt

@@ -8,7 +8,8 @@
 
 Colour and depth images are paired in natural sort order and the trajectory's k-th pose belongs to the k-th
 pair (as Open3D reads it). The layout has no timestamps: frame k is at k / ``FPS`` seconds. Without a .log
-file the poses are unknown (NaN, see ``has_poses``).
+file the poses are unknown (NaN, see ``has_poses``). A frame whose pose is not rigid, or whose colour or
+depth image has another size than most, is left out and listed in the ``ReadReport``.
 """
 from __future__ import annotations
 
@@ -19,8 +20,9 @@ import numpy as np
 from inference.errors import InputError
 from scenes.camera import Intrinsics
 from scenes.formats.common import (COLOR_SUFFIXES, DEPTH_SUFFIXES, FolderFrames, ReadReport, check_image_size,
-                                   check_poses, given_intrinsics, list_images, load_color, load_depth,
-                                   matched_size, open_folder, read_intrinsics_file, unknown_poses)
+                                   depth_scale_given, given_intrinsics, leave_out, list_images, load_color,
+                                   load_depth, matched_size, open_folder, pose_faults, read_intrinsics_file,
+                                   unknown_poses)
 from scenes.formats.files import read_json, read_text
 from scenes.sequence import Frame, Sequence
 
@@ -31,8 +33,9 @@ FPS = 30.0
 """Frame rate assumed for timestamps (the Redwood recordings are 30 Hz)."""
 
 
-def read_log(path: Path) -> np.ndarray:
-    """(N, 4, 4) camera-to-world poses from a Redwood .log trajectory, checked to be rigid."""
+def read_log(path: Path) -> tuple[np.ndarray, dict[int, str]]:
+    """((N, 4, 4) camera-to-world poses from a Redwood .log trajectory, {index: reason} for those that are
+    not rigid (see ``pose_faults``))."""
     lines = [(n, line.split()) for n, line in enumerate(read_text(path).splitlines(), start=1) if line.strip()]
     if not lines:
         raise InputError(f"{path}: no poses")
@@ -52,8 +55,7 @@ def read_log(path: Path) -> np.ndarray:
         if not header:
             rows.append(values)
     poses = np.array(rows, dtype=np.float64).reshape(-1, 4, 4)
-    check_poses(poses, [f"{path}: pose {i} (line {lines[5 * i][0]})" for i in range(len(poses))])
-    return poses
+    return poses, pose_faults(poses, [f"{path}: pose {i} (line {lines[5 * i][0]})" for i in range(len(poses))])
 
 
 def _camera_file(root: Path) -> Path | None:
@@ -65,16 +67,16 @@ def _camera_file(root: Path) -> Path | None:
     return found[0] if found else None
 
 
-def _intrinsics(root: Path, given: Intrinsics | str | Path | None) -> tuple[Intrinsics, float, str]:
+def _intrinsics(root: Path, given: Intrinsics | str | Path | None) -> tuple[Intrinsics, float | None, str]:
+    """(intrinsics, depth scale or None, where they came from): ``given``, else the folder's camera .json."""
     if given is not None:
-        intr, scale, source = given_intrinsics(given)
-    else:
-        path = _camera_file(root)
-        if path is None:
-            raise InputError(f"{root}: intrinsics missing: no camera .json (Open3D PinholeCameraIntrinsic with "
-                             f"width, height, intrinsic_matrix); add one or pass the intrinsics")
-        (intr, scale), source = read_intrinsics_file(path), str(path)
-    return intr, REDWOOD_DEPTH_SCALE if scale is None else scale, source
+        return given_intrinsics(given)
+    path = _camera_file(root)
+    if path is None:
+        raise InputError(f"{root}: intrinsics missing: no camera .json (Open3D PinholeCameraIntrinsic with "
+                         f"width, height, intrinsic_matrix); add one or pass the intrinsics")
+    intr, scale = read_intrinsics_file(path)
+    return intr, scale, str(path)
 
 
 def _folders(root: Path) -> tuple[Path, Path]:
@@ -91,11 +93,14 @@ def _folders(root: Path) -> tuple[Path, Path]:
     return colors[0], depth
 
 
-def read_redwood(folder: str | Path, intrinsics: Intrinsics | str | Path | None = None) -> Sequence:
+def read_redwood(folder: str | Path, intrinsics: Intrinsics | str | Path | None = None,
+                 depth_scale: float | None = None) -> Sequence:
     """Check and open a Redwood / Open3D folder; frames are decoded when accessed.
 
     ``intrinsics``: an ``Intrinsics`` or a JSON file (see ``read_intrinsics_file``); by default the camera
-    .json in the folder. Every problem raises ``InputError`` naming the file.
+    .json in the folder. ``depth_scale`` (stored units per metre) replaces the camera file's and the format's
+    1000. Bad frames are left out (see the module docstring); any other problem raises ``InputError`` naming
+    the file.
     """
     root = open_folder(folder)
     color_dir, depth_dir = _folders(root)
@@ -108,26 +113,30 @@ def read_redwood(folder: str | Path, intrinsics: Intrinsics | str | Path | None 
         raise InputError(f"{depth_dir}: {len(depths)} depth images but {color_dir} has {len(colors)} colour "
                          f"images (they are paired in sorted order)")
     n = len(colors)
-    size = matched_size(colors, depths)
-    intr, depth_scale, source = _intrinsics(root, intrinsics)
+    size, faults = matched_size(colors, depths)
+    intr, file_scale, source = _intrinsics(root, intrinsics)
+    scale, scale_notes = depth_scale_given(depth_scale, file_scale, REDWOOD_DEPTH_SCALE, source)
     check_image_size(intr, size, colors[0], source)
-    notes = [f"intrinsics: {source}"]
+    notes = (f"intrinsics: {source}", *scale_notes)
     logs = [p for p in sorted(root.glob("*.log")) if not p.name.startswith(".")]
     if len(logs) > 1:
         raise InputError(f"{root}: several .log trajectories ({', '.join(p.name for p in logs)}); keep one")
     if logs:
-        poses = read_log(logs[0])
+        poses, bad_poses = read_log(logs[0])
         if len(poses) != n:
             raise InputError(f"{logs[0]}: {len(poses)} poses but {color_dir} has {n} frames")
+        faults = {**faults, **bad_poses}
     else:
         poses = unknown_poses(n)
-        notes.append("no .log trajectory: poses unknown")
-    stamps = np.arange(n) / FPS
+        notes += ("no .log trajectory: poses unknown",)
+    keep, skipped = leave_out([p.relative_to(root).as_posix() for p in colors], faults, str(color_dir))
+    colors, depths, poses = [colors[i] for i in keep], [depths[i] for i in keep], poses[keep]
+    stamps = keep / FPS
 
     def load(i: int) -> Frame:
-        return Frame(color=load_color(colors[i], size), depth=load_depth(depths[i], depth_scale, size),
+        return Frame(color=load_color(colors[i], size), depth=load_depth(depths[i], scale, size),
                      labels=None, instances=None, pose=poses[i].copy(), timestamp=float(stamps[i]))
 
-    report = ReadReport(notes=tuple(notes))
+    report = ReadReport(skipped=tuple(skipped), notes=notes)
     return Sequence(intrinsics=intr, frames=FolderFrames(poses, stamps, load, report), name=root.name,
-                    depth_scale=depth_scale)
+                    depth_scale=scale)

@@ -5,8 +5,9 @@
     intrinsic/intrinsic_depth.txt  4x4 whose top-left 3x3 is the depth camera matrix
 
 Frames are keyed by N (exports may skip numbers) and ordered by it; colour is resized to the depth size with
-area averaging and the depth intrinsics describe the frame. Frames with an invalid (-inf) pose are left out
-and listed in the ``ReadReport``. The export has no timestamps: frame N is at N / ``FPS`` seconds.
+area averaging and the depth intrinsics describe the frame. Frames with an invalid (-inf) or otherwise not
+rigid pose, or with a colour or depth image of another size than most, are left out and listed in the
+``ReadReport``. The export has no timestamps: frame N is at N / ``FPS`` seconds.
 """
 from __future__ import annotations
 
@@ -17,9 +18,9 @@ import numpy as np
 
 from inference.errors import InputError
 from scenes.camera import Intrinsics
-from scenes.formats.common import (FolderFrames, ReadReport, Skipped, check_image_size, check_poses,
-                                   color_info, common_size, depth_info, given_intrinsics, load_color, load_depth,
-                                   make_intrinsics, open_folder, read_matrix)
+from scenes.formats.common import (FolderFrames, ReadReport, check_image_size, color_info, common_size,
+                                   depth_info, depth_scale_given, given_intrinsics, leave_out, load_color,
+                                   load_depth, matrix_intrinsics, open_folder, pose_faults, read_matrix)
 from scenes.sequence import Frame, Sequence
 
 SCANNET_DEPTH_SCALE = 1000.0
@@ -60,51 +61,55 @@ def _check_partners(files: dict[str, dict[int, Path]]) -> list[int]:
 
 
 def _intrinsics(root: Path, given: Intrinsics | str | Path | None,
-                size: tuple[int, int]) -> tuple[Intrinsics, float, str]:
+                size: tuple[int, int]) -> tuple[Intrinsics, float | None, str]:
+    """(intrinsics, depth scale or None, where they came from): ``given``, else intrinsic_depth.txt."""
     if given is not None:
-        intr, scale, source = given_intrinsics(given)
-        return intr, SCANNET_DEPTH_SCALE if scale is None else scale, source
+        return given_intrinsics(given)
     path = root / "intrinsic" / "intrinsic_depth.txt"
     if not path.is_file():
         raise InputError(f"{path}: missing; the depth camera's intrinsics are needed (or pass the intrinsics)")
-    K = read_matrix(path)[:3, :3]
-    if not np.isfinite(K).all():
-        raise InputError(f"{path}: NaN or infinite value in the camera matrix")
-    intr = make_intrinsics(str(path), size[0], size[1], float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
-                           float(K[1, 2]))
-    return intr, SCANNET_DEPTH_SCALE, str(path)
+    return matrix_intrinsics(read_matrix(path)[:3, :3], size, str(path)), None, str(path)
 
 
-def read_scannet(folder: str | Path, intrinsics: Intrinsics | str | Path | None = None) -> Sequence:
+def read_scannet(folder: str | Path, intrinsics: Intrinsics | str | Path | None = None,
+                 depth_scale: float | None = None) -> Sequence:
     """Check and open an exported ScanNet scene; frames are decoded when accessed.
 
     ``intrinsics``: an ``Intrinsics`` or a JSON file (see ``read_intrinsics_file``) for the depth camera; by
-    default intrinsic/intrinsic_depth.txt. Every problem raises ``InputError`` naming the file.
+    default intrinsic/intrinsic_depth.txt. ``depth_scale`` (stored units per metre) replaces the file's and
+    the format's 1000. Bad frames are left out (see the module docstring); any other problem raises
+    ``InputError`` naming the file.
     """
     root = open_folder(folder)
     files = {sub: _numbered(root / sub, suffixes) for sub, suffixes in _FOLDERS.items()}
-    numbers = _check_partners(files)
+    numbers = np.asarray(_check_partners(files))
     poses = np.stack([read_matrix(files["pose"][n]) for n in numbers])
     invalid = np.isneginf(poses).all(axis=(1, 2))
-    skipped = tuple(Skipped(f"pose/{files['pose'][n].name}", "invalid pose (-inf) in the ScanNet export")
-                    for n in np.asarray(numbers)[invalid])
     if invalid.all():
         raise InputError(f"{root / 'pose'}: every pose is invalid (-inf); there is nothing to map")
-    numbers = [n for n, bad in zip(numbers, invalid) if not bad]
-    poses = poses[~invalid]
-    check_poses(poses, [str(files["pose"][n]) for n in numbers])
+    faults = {int(i): "invalid pose (-inf) in the ScanNet export" for i in np.flatnonzero(invalid)}
+    valid = np.flatnonzero(~invalid)
+    bad = pose_faults(poses[valid], [str(files["pose"][n]) for n in numbers[valid]])
+    faults |= {int(valid[k]): reason for k, reason in bad.items()}
+    keep, skipped = leave_out([f"pose/{files['pose'][n].name}" for n in numbers], faults, str(root))
+    numbers, poses = numbers[keep], poses[keep]
     colors = [files["color"][n] for n in numbers]
     depths = [files["depth"][n] for n in numbers]
-    common_size(colors, color_info)  # colour is resized to the depth size, but must be one size throughout
-    size = common_size(depths, depth_info)
-    intr, depth_scale, source = _intrinsics(root, intrinsics, size)
+    _, odd_colors = common_size(colors, color_info)  # resized to the depth size, but one size throughout
+    size, odd_depths = common_size(depths, depth_info)
+    keep, odd = leave_out([f"color/{p.name}" for p in colors], {**odd_depths, **odd_colors}, str(root))
+    numbers, poses = numbers[keep], poses[keep]
+    colors, depths = [colors[i] for i in keep], [depths[i] for i in keep]
+    skipped += odd
+    intr, file_scale, source = _intrinsics(root, intrinsics, size)
+    scale, scale_notes = depth_scale_given(depth_scale, file_scale, SCANNET_DEPTH_SCALE, source)
     check_image_size(intr, size, depths[0], source)
-    stamps = np.asarray(numbers, dtype=np.float64) / FPS
+    stamps = numbers.astype(np.float64) / FPS
 
     def load(i: int) -> Frame:
-        return Frame(color=load_color(colors[i], size), depth=load_depth(depths[i], depth_scale, size),
+        return Frame(color=load_color(colors[i], size), depth=load_depth(depths[i], scale, size),
                      labels=None, instances=None, pose=poses[i].copy(), timestamp=float(stamps[i]))
 
-    report = ReadReport(skipped=skipped, notes=(f"intrinsics: {source}",))
+    report = ReadReport(skipped=tuple(skipped), notes=(f"intrinsics: {source}", *scale_notes))
     return Sequence(intrinsics=intr, frames=FolderFrames(poses, stamps, load, report), name=root.name,
-                    depth_scale=depth_scale)
+                    depth_scale=scale)
