@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 SECTIONS = ["bench.inference", "bench.probes", "bench.scenes", "bench.fusion", "bench.segmentation",
-            "bench.process", "bench.robot"]
+            "bench.process", "bench.tracking", "bench.robot"]
 
 
 def _fmt(v: object) -> str:

@@ -2,7 +2,8 @@
 
 Geometry is Open3D's ``extract_triangle_mesh`` (marching cubes on the TSDF); each vertex then gets the
 point query of ``fusion.query`` (trilinear over the voxels around it): ``label`` (the most likely class;
-a vertex without class evidence nearby has the prior, confidence 1 / k), ``confidence``, ``friction_mean``,
+a vertex without class evidence nearby is ``UNKNOWN_LABEL`` 255 with confidence 0, drawn grey),
+``confidence``, ``friction_mean``,
 ``friction_std``, ``entropy`` and ``segment`` (int32: the map segment of the nearest voxel, 0 = none; see
 ``fusion.segments``). Colours: ``class`` (the library colour of the label),
 ``friction`` (the mean on a colour ramp over ``friction_range``), ``entropy`` (entropy / log k on the ramp)
@@ -16,7 +17,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from inference.errors import InputError
-from fusion.inputs import positive
+from fusion.inputs import UNKNOWN_LABEL, positive
+from fusion.settings import open3d_weight
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -28,6 +30,8 @@ PROPERTIES = ("label", "confidence", "friction_mean", "friction_std", "entropy",
 _DTYPES = {"label": np.uint8, "segment": np.int32}
 """Property dtypes other than float32."""
 
+UNKNOWN_COLOR = (128, 128, 128)
+"""Colour of vertices without class evidence in the class colouring."""
 _RAMP = np.array([[40, 20, 90], [45, 90, 150], [30, 150, 140], [100, 200, 90], [245, 225, 50]], dtype=np.float64)
 """Dark violet -> blue -> teal -> green -> yellow: light increases monotonically, readable in grey."""
 
@@ -74,12 +78,14 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
         empty = {p: np.zeros(0, dtype=_DTYPES.get(p, np.float32)) for p in PROPERTIES}
         none = np.zeros((0, 3), dtype=np.uint8)
         return SemanticMesh(v, np.zeros((0, 3), dtype=np.int32), none, v.copy(), empty, none)
-    m = smap.grid.extract_triangle_mesh(threshold)
+    m = smap.grid.extract_triangle_mesh(open3d_weight(threshold))
     vertices = m.vertex.positions.cpu().numpy().astype(np.float32)
     triangles = m.triangle.indices.cpu().numpy().astype(np.int32).reshape(-1, 3)
     normals = m.vertex.normals.cpu().numpy().astype(np.float32) if "normals" in m.vertex else None
     q = smap.query(vertices.astype(np.float64))
-    props = {"label": q.label.astype(np.uint8), "confidence": q.confidence, "friction_mean": q.friction_mean,
+    label = np.where(q.observed, q.label, UNKNOWN_LABEL).astype(np.uint8)
+    props = {"label": label, "confidence": np.where(q.observed, q.confidence, 0.0).astype(np.float32),
+             "friction_mean": q.friction_mean,
              "friction_std": q.friction_std, "entropy": q.entropy, "segment": q.segment.astype(np.int32)}
     rgb = (np.clip(m.vertex.colors.cpu().numpy(), 0.0, 1.0) * 255).round().astype(np.uint8)
     mesh = SemanticMesh(vertices, triangles, rgb, normals, props, rgb)
@@ -95,7 +101,9 @@ def recolor(mesh: SemanticMesh, color_by: str, class_colors: np.ndarray,
     p = mesh.properties
     k = len(class_colors)
     if color_by == "class":
-        colors = class_colors[p["label"]]
+        table = np.full((256, 3), UNKNOWN_COLOR, dtype=np.uint8)
+        table[:k] = class_colors
+        colors = table[p["label"]]
     elif color_by == "friction":
         colors = ramp(p["friction_mean"], *friction_range)
     elif color_by == "entropy":

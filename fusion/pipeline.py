@@ -30,7 +30,7 @@ from fusion.grid import SemanticMap
 from fusion.probe import ProbeResult, apply_probe
 from fusion.settings import MapSettings
 from fusion.sizing import presize
-from fusion.tracking import ModelView, track_frame
+from fusion.tracking import Tracker, TrackingSettings
 
 CHECKPOINT_EVERY = 25
 """Frames between checkpoints when a checkpoint folder is given."""
@@ -164,7 +164,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
                  preset: str | Preset = "default", settings: MapSettings | None = None, device: str = "CPU:0",
                  progress: Callable[[int, int], None] | None = None, checkpoint: str | Path | None = None,
                  checkpoint_every: int = CHECKPOINT_EVERY, resume: bool = False, threads: int | None = None,
-                 source: dict | None = None, **overrides: Any) -> MapRun:
+                 source: dict | None = None, tracking: TrackingSettings | None = None,
+                 **overrides: Any) -> MapRun:
     """Map a recording: ``seq`` a ``scenes.Sequence`` or a folder (any layout ``scenes.read_any`` reads).
 
     ``segmenter``: "onnx" (the bundled models, ``threads`` onnxruntime threads each), "labels" (the
@@ -174,7 +175,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     ``library`` (default: the shipped one), ``preset``, ``settings`` and keyword ``overrides`` of its fields
     (``voxel_size=0.02``) configure the map as ``SemanticMap`` does. ``progress(done, total)`` is called after
     every frame. ``checkpoint``: a folder for checkpoints every ``checkpoint_every`` frames (0: none);
-    ``resume`` continues from the checkpoint there. ``source`` describes the input for the summary (filled
+    ``resume`` continues from the checkpoint there. ``tracking`` configures the camera tracker of a
+    recording without poses (``fusion.tracking.TrackingSettings``). ``source`` describes the input for the summary (filled
     in when ``seq`` is a folder). A run where no frame can be used raises ``InputError``.
     """
     from scenes import has_poses, read_any
@@ -193,19 +195,25 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
                  source=dict(source or {"path": seq.name or None, "format": None}))
     remap = _remap(seq, library, name == "labels")
-    view = ModelView() if tracked else None
+    intr = seq.intrinsics
+    tracker = Tracker(smap, intr.matrix(), intr.width, intr.height, tracking or TrackingSettings()) \
+        if tracked else None
     folder = Path(checkpoint) if checkpoint is not None else None
     if resume:
         if folder is None:
             raise InputError("resume needs the checkpoint folder")
         load_checkpoint(run, folder)
+        if tracker is not None:
+            _resume_tracker(run, tracker)
     every = checkpoint_every if folder is not None else 0
-    if view is not None and every % view.refresh:
-        every += view.refresh - every % view.refresh  # checkpoint where the model view is rebuilt
+    if tracker is not None and every % tracker.refresh:
+        every += tracker.refresh - every % tracker.refresh  # checkpoint where the model view is rebuilt
     n = len(seq.frames)
     start = run.next_frame
     for i in range(start, n):
-        _step(run, i, model, remap, view)
+        _step(run, i, model, remap, tracker)
+        if tracker is not None:
+            tracker.processed(i)
         run.next_frame = i + 1
         if progress is not None:
             progress(i + 1 - start, n - start)
@@ -248,7 +256,14 @@ def _remap(seq: Any, library: MaterialLibrary, needed: bool) -> np.ndarray | Non
         return None
 
 
-def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, view: ModelView | None) -> None:
+def _resume_tracker(run: MapRun, tracker: Tracker) -> None:
+    """Give a tracker the state it had after the checkpoint's frames: the last two used frames, re-read."""
+    for i in run.used[-2:]:
+        frame = run.sequence.frames[i]
+        tracker.accept(run.trajectory[i], frame.depth, frame.color)
+
+
+def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, tracker: Tracker | None) -> None:
     """Read, check, segment, (track) and integrate frame ``i``; a bad frame is skipped with its reason."""
     from scenes import FrameError
 
@@ -282,21 +297,17 @@ def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, view: Model
     t2 = time.perf_counter()
     secs["segmentation"] += t2 - t1
     pose = frame.pose
-    if view is not None:
-        if not run.trajectory:
-            pose = np.eye(4)
-        else:
-            try:
-                pose = track_frame(smap, view, frame.depth, run.sequence.intrinsics.matrix(),
-                                   run.trajectory[max(run.trajectory)]).T_wc
-            except InputError as e:
-                run.skipped.append({"frame": i, "reason": str(e)})
-                return
+    if tracker is not None:
+        try:
+            pose = tracker.track(frame.depth, frame.color).T_wc if run.trajectory else np.eye(4)
+        except InputError as e:
+            run.skipped.append({"frame": i, "reason": str(e)})
+            return
     t3 = time.perf_counter()
     secs["tracking"] += t3 - t2
     smap.integrate(frame.depth, frame.color, semantics, run.sequence.intrinsics, pose, instances=instances)
-    if view is not None:
-        view.integrated(i)
+    if tracker is not None:
+        tracker.accept(pose, frame.depth, frame.color)
     secs["fusion"] += time.perf_counter() - t3
     run.used.append(i)
     run.trajectory[i] = np.asarray(pose, dtype=np.float64)

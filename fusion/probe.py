@@ -206,7 +206,7 @@ def _first_hit(smap: "SemanticMap", origin: np.ndarray, direction: np.ndarray, r
     for _ in range(2):
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             out = smap.grid.ray_cast(blocks, o3c.Tensor(K), o3c.Tensor(np.linalg.inv(T)), _VIEW, _VIEW,
-                                     ["depth"], 1.0, _RAY_DEPTH_MIN, reach, s.weight_threshold,
+                                     ["depth"], 1.0, _RAY_DEPTH_MIN, reach, s.open3d_weight_threshold,
                                      s.trunc_voxel_multiplier, 1)
         t0 = float(out["depth"].cpu().numpy()[int(c), int(c), 0])
         if t0 > 0:

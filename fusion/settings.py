@@ -11,6 +11,13 @@ TRUNC_VOXELS = 4.0
 """Default truncation distance in voxels."""
 
 
+def open3d_weight(minimum: float) -> float:
+    """The threshold to give Open3D's mesh extraction and ray casts for a minimum weight ``minimum``: they keep
+    weights strictly above their threshold, and a voxel seen ``minimum`` times must count (so a map of one
+    frame has a surface)."""
+    return minimum * (1.0 - 1e-4)
+
+
 @dataclass(frozen=True)
 class MapSettings:
     """Geometry and semantic-update settings of a ``SemanticMap``; lengths in metres, and these defaults are
@@ -69,6 +76,11 @@ class MapSettings:
     def trunc_voxel_multiplier(self) -> float:
         """``sdf_trunc`` in voxels, as Open3D's integrate and ray_cast take it."""
         return self.sdf_trunc / self.voxel_size
+
+    @property
+    def open3d_weight_threshold(self) -> float:
+        """``weight_threshold`` as Open3D takes it (see ``open3d_weight``)."""
+        return open3d_weight(self.weight_threshold)
 
     @property
     def band_steps(self) -> int:

@@ -85,7 +85,7 @@ def test_geometry_equals_plain_open3d_integration():
         color = o3d.t.geometry.Image(o3c.Tensor(f.color.astype(np.float32) / 255))
         blocks = plain.compute_unique_block_coordinates(depth, K, ext, 1.0, DEPTH_MAX, 4.0)
         plain.integrate(blocks, depth, color, K, ext, 1.0, DEPTH_MAX, 4.0)
-    ref = plain.extract_triangle_mesh(1.0)
+    ref = plain.extract_triangle_mesh(MapSettings().open3d_weight_threshold)  # a voxel seen once counts
     ours = canonical(noisy_map().extract_mesh("rgb"))
     order = np.lexsort(ref.vertex.positions.numpy().T[::-1])
     assert len(ours[0]) > 10000
@@ -457,8 +457,13 @@ def test_query_friction_is_the_mixture_of_the_voxels_beliefs():
 
 def test_mesh_colour_modes():
     m = clean_map()
+    from fusion.mesh import UNKNOWN_COLOR
+
     by_class = m.extract_mesh("class")
-    assert np.array_equal(by_class.colors, LIB.colors()[by_class.properties["label"]])
+    label = by_class.properties["label"]
+    known = label < LIB.k
+    assert np.array_equal(by_class.colors[known], LIB.colors()[label[known]])
+    assert (by_class.colors[~known] == UNKNOWN_COLOR).all()
     for mode in ("friction", "entropy", "rgb"):
         mesh = m.extract_mesh(mode)
         assert mesh.colors.dtype == np.uint8 and len(np.unique(mesh.colors, axis=0)) > 3
@@ -468,6 +473,24 @@ def test_mesh_colour_modes():
         assert np.array_equal(again.colors[oa], mesh.colors[om])
     with pytest.raises(InputError, match="color_by"):
         m.extract_mesh("nope")
+
+
+def test_a_vertex_without_class_evidence_is_unknown_grey_with_confidence_zero():
+    """Issue 13 item 6: no evidence is not a class (it was class 0 with confidence 1 / k)."""
+    from fusion.mesh import UNKNOWN_COLOR
+
+    seq, frames = sequence()
+    m = SemanticMap(LIB, voxel_size=0.02, block_count=4096)
+    for f in frames[:2]:
+        m.integrate(f.depth, f.color, None, seq.intrinsics, f.pose)
+    mesh = m.extract_mesh("class")
+    assert len(mesh.vertices) > 100
+    assert (mesh.properties["label"] == UNKNOWN_LABEL).all()
+    assert (mesh.properties["confidence"] == 0).all()
+    assert (mesh.colors == UNKNOWN_COLOR).all()
+    seen = clean_map().extract_mesh("class")
+    known = seen.properties["label"] < LIB.k
+    assert known.mean() > 0.99 and seen.properties["confidence"][known].min() > 0
 
 
 def test_ply_is_readable_by_open3d_pyvista_and_read_ply(tmp_path):
