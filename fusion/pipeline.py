@@ -195,16 +195,16 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
                  source=dict(source or {"path": seq.name or None, "format": None}))
     remap = _remap(seq, library, name == "labels")
-    intr = seq.intrinsics
-    tracker = Tracker(smap, intr.matrix(), intr.width, intr.height, tracking or TrackingSettings()) \
-        if tracked else None
     folder = Path(checkpoint) if checkpoint is not None else None
     if resume:
         if folder is None:
             raise InputError("resume needs the checkpoint folder")
         load_checkpoint(run, folder)
-        if tracker is not None:
-            _resume_tracker(run, tracker)
+    intr = seq.intrinsics
+    tracker = Tracker(run.map, intr.matrix(), intr.width, intr.height, tracking or TrackingSettings()) \
+        if tracked else None
+    if tracker is not None and resume:
+        _resume_tracker(run, tracker)
     every = checkpoint_every if folder is not None else 0
     if tracker is not None and every % tracker.refresh:
         every += tracker.refresh - every % tracker.refresh  # checkpoint where the model view is rebuilt

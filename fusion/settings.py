@@ -57,6 +57,7 @@ class MapSettings:
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v == float("inf"):
                 raise InputError(f"map setting {f} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, f, float(v))  # Open3D takes floats only (depth_max=6 would be refused)
         for f, lo, hi in (("block_resolution", 2, 32), ("pixel_stride", 0, 64)):
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:

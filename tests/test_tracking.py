@@ -130,6 +130,14 @@ def test_tracking_settings_before_is_the_depth_only_full_resolution_tracker():
     assert Tracker(SemanticMap(default_library(), block_count=16), K, 640, 480).factor == 2
 
 
+def test_colour_joins_depth_where_depth_is_poor():
+    s = TrackingSettings()
+    poor = np.zeros((H, W), np.float32)
+    poor[:, : W // 3] = 1.0
+    assert s.method_for(poor) == "hybrid" and s.method_for(np.ones((H, W), np.float32)) == "point_to_plane"
+    assert TrackingSettings(method="hybrid").method_for(np.ones((H, W), np.float32)) == "hybrid"
+
+
 def test_tracking_an_empty_map_is_an_input_error():
     smap = SemanticMap(default_library(), voxel_size=0.02, block_count=16)
     with pytest.raises(InputError):
