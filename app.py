@@ -59,10 +59,10 @@ class Progress:
 
 # ---------------------------------------------------------------------------------------------- helpers
 
-def _read_sequence(folder: str, fmt: str = "auto", intrinsics: str | None = None):
+def _read_sequence(folder: str, fmt: str = "auto", intrinsics: str | None = None, depth_scale: float | None = None):
     from scenes import read_any, read_report
 
-    seq, detected = read_any(folder, fmt, intrinsics)
+    seq, detected = read_any(folder, fmt, intrinsics, depth_scale)
     if len(seq.frames) == 0:
         raise InputError(f"{folder}: the sequence has no frames")
     return seq, detected, read_report(seq)
@@ -105,7 +105,7 @@ def cmd_process(a: argparse.Namespace) -> int:
     from scenes.formats.probes import parse_probes
 
     library = load_library(a.library) if a.library else default_library()
-    seq, fmt, report = _read_sequence(a.seq, a.format, a.intrinsics)
+    seq, fmt, report = _read_sequence(a.seq, a.format, a.intrinsics, a.depth_scale)
     intr = seq.intrinsics
     probes = parse_probes(read_json(Path(a.probes)), a.probes, len(seq.frames), intr.width, intr.height) \
         if a.probes else []
@@ -127,6 +127,8 @@ def cmd_process(a: argparse.Namespace) -> int:
         for spec in probes:
             run.probe(spec)
         out.mkdir(exist_ok=True)
+        for w in run.warnings:
+            print(f"warning: {w}", file=sys.stderr)
     except InputError:
         if created and out.exists():
             shutil.rmtree(out)
@@ -312,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     from fusion.demo import DEMO_SCENES
     from fusion.pipeline import CHECKPOINT_EVERY, SEGMENTERS
     from inference.presets import PRESETS
+    from scenes.formats.detect import FORMATS
 
     ap = _Parser(prog="app.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                  epilog="Run `python app.py COMMAND --help` for each command's options.")
@@ -339,10 +342,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("process", "map an RGB-D sequence folder: writes mesh.ply, mesh_friction.ply, map.npz, "
                        "summary.json and render.png to --out", cmd_process)
-    p.add_argument("seq", help="sequence folder (canonical, TUM RGB-D, Redwood or ScanNet layout)")
+    p.add_argument("seq", help="sequence folder (canonical, TUM RGB-D, Redwood, ScanNet or 7-Scenes layout)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--format", default="auto", choices=["auto", "canonical", "tum", "redwood", "scannet"],
-                   help="sequence layout (default: detect)")
+    p.add_argument("--format", default="auto", choices=["auto", *FORMATS], help="sequence layout (default: detect)")
+    p.add_argument("--depth-scale", type=_positive(float), help="depth units per metre, replacing the layout's "
+                   "(TUM 5000; a RealSense recording in TUM layout stores millimetres: 1000)")
     p.add_argument("--segmenter", default="onnx", choices=SEGMENTERS,
                    help="class evidence: the bundled ONNX pipeline, the sequence's labels/ images, or none "
                         "(default onnx)")

@@ -35,7 +35,7 @@ def save_checkpoint(run: "MapRun", folder: Path) -> None:
         if ins is not None:
             truth[f"instances_{j}"] = ins
     atomic_write(folder / f"checkpoint-{tag}-truth.npz", lambda f: np.savez(f, **truth))
-    state = {"next_frame": run.next_frame, "used": run.used, "skipped": run.skipped,
+    state = {"next_frame": run.next_frame, "used": run.used, "skipped": run.skipped, "warnings": run.warnings,
              "trajectory": {str(k): v.tolist() for k, v in run.trajectory.items()},
              "seconds": run.seconds, "frames": len(run.sequence.frames), "truth_views": len(t), "tag": tag}
     atomic_write(folder / STATE, lambda f: f.write(json.dumps(state).encode()))
@@ -89,6 +89,7 @@ def load_checkpoint(run: "MapRun", folder: Path) -> None:
         raise InputError(f"{truth}: unreadable checkpoint ({e.__class__.__name__})") from None
     run.next_frame = next_frame
     run.used, run.skipped, run.seconds = list(used), list(skipped), dict(seconds)
+    run.warnings = list(state.get("warnings", []))
     run.trajectory = {int(k): np.array(v) for k, v in traj.items()}
 
 

@@ -71,7 +71,7 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
     render_panels([mesh_panel(recolor(before, "rgb", library.colors()), library, f"{name}: colour", "rgb"),
                    mesh_panel(before, library, f"{name}: vision only"),
                    mesh_panel(after, library, f"{name}: after {len(contacts)} drags", markers=contacts)],
-                  out / f"{name}.png")
+                  out / f"{name}.png", cameras=smap.cameras)
     mat_b, _, dist_b = truth(before.vertices)
     mat_a, _, dist_a = truth(after.vertices)
     near_b, near_a = dist_b < 0.02, dist_a < 0.02

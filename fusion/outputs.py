@@ -78,6 +78,7 @@ def summary(run: "MapRun", mesh: SemanticMesh | None = None, export_seconds: flo
         "timings_s": {k: round(v, 3) for k, v in secs.items()},
         "fps": round(run.fps, 2),
         "sequence": run.source,
+        "warnings": run.warnings,
         "segmenter": run.segmenter,
         "preset": smap.preset.name,
         "voxel_size": smap.settings.voxel_size,

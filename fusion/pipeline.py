@@ -38,6 +38,11 @@ SEGMENTERS = ("onnx", "labels", "none")
 """Named class-evidence sources: the bundled ONNX pipeline, the recording's ``labels/`` images, none."""
 TRUTH_EVERY = 2
 """Every n-th frame with label images is kept as ground truth for scoring the mesh."""
+PLAUSIBLE_DEPTH = (0.1, 10.0)
+"""Median depths (m) of a frame outside this range are implausible: the depth scale is likely wrong."""
+BUNDLED_MODELS_WARNING = ("the bundled segmentation models were trained on synthetic scenes only and mislabel "
+                          "real images; pass real exports with --fastsam FILE --segformer FILE (from Python: "
+                          "segmenter=segmentation.Segmenter(fastsam, segformer))")
 
 
 class FrameSegmenter(Protocol):
@@ -71,6 +76,9 @@ class MapRun:
     truth: GroundTruthViews | None = None
     probes: list[dict] = field(default_factory=list)
     source: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    """What the user should know of the input (the bundled models on real images, an implausible depth
+    scale); summary.json lists them."""
     next_frame: int = 0
     """The first frame not yet processed (a checkpoint resumes there)."""
 
@@ -195,6 +203,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
                  source=dict(source or {"path": seq.name or None, "format": None}))
     remap = _remap(seq, library, name == "labels")
+    if segmenter == "onnx" and not getattr(seq, "synthetic", False):
+        run.warnings.append(BUNDLED_MODELS_WARNING)  # a resumed run gets its warnings from the checkpoint
     folder = Path(checkpoint) if checkpoint is not None else None
     if resume:
         if folder is None:
@@ -221,7 +231,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
             save_checkpoint(run, folder)
     if not run.used:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
-        raise InputError(f"no frame of the sequence could be used ({reasons})")
+        hint = "".join(f"; {w}" for w in run.warnings if w.startswith("depths of frame"))
+        raise InputError(f"no frame of the sequence could be used ({reasons}){hint}")
     return run
 
 
@@ -256,6 +267,20 @@ def _remap(seq: Any, library: MaterialLibrary, needed: bool) -> np.ndarray | Non
         return None
 
 
+def _check_depth_scale(run: MapRun, depth: np.ndarray, i: int) -> None:
+    """Warn (once) when the first frame's median depth is implausible for the depth scale it was read with."""
+    valid = depth[np.isfinite(depth) & (depth > 0)]
+    if not valid.size or any(w.startswith("depths of frame") for w in run.warnings):
+        return
+    median = float(np.median(valid))
+    lo, hi = PLAUSIBLE_DEPTH
+    if not lo <= median <= hi:
+        scale = getattr(run.sequence, "depth_scale", None)
+        run.warnings.append(f"depths of frame {i} have a median of {median:.3g} m, implausible for "
+                            f"{scale:g} units per metre; pass --depth-scale (TUM stores 5000 units per "
+                            f"metre, RealSense and Kinect recorders 1000)")
+
+
 def _resume_tracker(run: MapRun, tracker: Tracker) -> None:
     """Give a tracker the state it had after the checkpoint's frames: the last two used frames, re-read."""
     for i in run.used[-2:]:
@@ -274,6 +299,8 @@ def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, tracker: Tr
     except FrameError as e:
         run.skipped.append({"frame": i, "reason": str(e)})
         return
+    if not run.used:
+        _check_depth_scale(run, frame.depth, i)
     reason = frame_fault(frame, smap.settings.depth_max)
     t1 = time.perf_counter()
     secs["io"] += t1 - t0

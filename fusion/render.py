@@ -72,10 +72,16 @@ class Panel:
 
 def legend(mesh: "SemanticMesh", library: "MaterialLibrary",
            min_share: float = 0.005) -> list[tuple[str, tuple[int, int, int]]]:
-    """Legend entries of the materials that label at least ``min_share`` of the vertices."""
-    counts = np.bincount(mesh.properties["label"].astype(np.int64), minlength=256)[:library.k]
-    present = np.flatnonzero(counts >= min_share * max(counts.sum(), 1))
-    return [(library.names[i], tuple(int(x) for x in library.colors()[i])) for i in present]
+    """Legend entries of the materials that label at least ``min_share`` of the vertices, then ``unknown``
+    (grey: vertices without class evidence) when at least that share has none."""
+    from fusion.inputs import UNKNOWN_LABEL
+    from fusion.mesh import UNKNOWN_COLOR
+
+    counts = np.bincount(mesh.properties["label"].astype(np.int64), minlength=256)
+    enough = min_share * max(counts.sum(), 1)
+    present = np.flatnonzero(counts[:library.k] >= enough)
+    entries = [(library.names[i], tuple(int(x) for x in library.colors()[i])) for i in present]
+    return entries + ([("unknown", UNKNOWN_COLOR)] if counts[UNKNOWN_LABEL] >= enough else [])
 
 
 def mesh_panel(mesh: "SemanticMesh", library: "MaterialLibrary", title: str, color: str = "class",

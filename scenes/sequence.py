@@ -89,7 +89,9 @@ class Sequence:
     ``materials`` names the label indices; ``instances`` is the per-object ground truth (dicts with id, name,
     true_material, looks_like, friction, probe_point), empty when unknown; ``probes`` are touch measurements
     as in ``probes.json``; ``scene`` is the synthetic scene (with ``raycast``) or None for recordings read
-    from disk; ``depth_scale`` the stored depth units per metre used when writing.
+    from disk; ``depth_scale`` the stored depth units per metre used when writing; ``synthetic`` whether
+    the frames were rendered by ``scenes.synthetic`` (in memory, or a folder it wrote), which is what the
+    bundled segmentation models were trained on.
     """
 
     intrinsics: Intrinsics
@@ -100,6 +102,7 @@ class Sequence:
     scene: Any = None
     name: str = ""
     depth_scale: float = 1000.0
+    synthetic: bool = False
 
     @property
     def poses(self) -> np.ndarray:

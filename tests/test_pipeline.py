@@ -170,3 +170,50 @@ def test_progress_reports_every_frame_and_checkpoints_resume_to_the_same_map(con
     same_tables(voxel_table(whole.map), voxel_table(resumed.map))
     with pytest.raises(InputError, match="checkpoint"):
         map_sequence(cone_small, segmenter="labels", resume=True)
+
+
+def test_bundled_models_on_a_recording_that_is_not_synthetic_warn(cone_small, tmp_path, capsys):
+    """Issue 13 item 7: a folder the synthetic scenes wrote is known as such; any other gets the warning, in
+    summary.json and on stderr, saying how to pass real exports."""
+    assert read_sequence(cone_small).synthetic
+    assert map_sequence(read_sequence(cone_small), segmenter="onnx").warnings == []
+    real = tmp_path / "real"
+    real.mkdir()
+    for p in cone_small.iterdir():
+        if p.is_dir():
+            os.symlink(p, real / p.name)
+        elif p.name != "ground_truth.json":
+            (real / p.name).write_bytes(p.read_bytes())
+    out = tmp_path / "out"
+    assert app.main(["process", str(real), "--out", str(out), "--no-render"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the bundled segmentation models were trained on synthetic scenes" in err
+    assert "--fastsam" in err and "--segformer" in err
+    warnings = json.loads((out / "summary.json").read_text())["warnings"]
+    assert len(warnings) == 1 and "synthetic" in warnings[0]
+    assert map_sequence(real, segmenter="labels").warnings == []  # not the bundled models: nothing to say
+
+
+def test_implausible_depths_warn_and_depth_scale_fixes_them(cone_small, tmp_path, capsys):
+    """Issue 13 item 8: a RealSense recording in TUM layout stores millimetres; read as TUM's 5000 units per
+    metre its depths are 5x too near. Depths with a median beyond 10 m or below 0.1 m warn."""
+    from scenes import write_tum
+    from scenes.formats.tum import TUM_DEPTH_SCALE
+
+    tum = tmp_path / "tum"
+    write_tum(read_sequence(cone_small), tum)
+    (tum / "intrinsics.json").write_text(json.dumps({**json.loads((tum / "intrinsics.json").read_text()),
+                                                     "depth_scale": TUM_DEPTH_SCALE}))
+    near = tmp_path / "near"
+    assert app.main(["process", str(tum), "--out", str(near), "--segmenter", "none", "--no-render",
+                     "--depth-scale", "100000"]) == 0  # 5000 units per metre read as 100000: 20x too near
+    assert "implausible for 100000 units per metre; pass --depth-scale" in capsys.readouterr().err
+    assert any("median" in w for w in json.loads((near / "summary.json").read_text())["warnings"])
+    # 50x too far: every depth lies beyond depth_max, and the error says why
+    assert app.main(["process", str(tum), "--out", str(tmp_path / "far"), "--segmenter", "none",
+                     "--depth-scale", "100"]) == 2
+    assert "implausible for 100 units per metre" in capsys.readouterr().err
+    ok = tmp_path / "ok"
+    assert app.main(["process", str(tum), "--out", str(ok), "--segmenter", "none", "--no-render"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert json.loads((ok / "summary.json").read_text())["warnings"] == []

@@ -282,3 +282,16 @@ def test_view_of_a_map_looks_from_its_cameras(small_map, tmp_path, monkeypatch):
     monkeypatch.setattr(fusion.render, "render_panels", lambda panels, shot, **kw: seen.update(kw))
     assert app.main(["view", str(path), "--screenshot", str(tmp_path / "v.png")]) == 0
     np.testing.assert_array_equal(np.array(seen["cameras"]), poses)
+
+
+def test_the_legend_names_vertices_without_class_evidence_unknown_in_grey():
+    from fusion.mesh import UNKNOWN_COLOR, SemanticMesh
+    from fusion.render import legend
+
+    lib = default_library()
+    labels = np.array([0] * 50 + [255] * 50, dtype=np.uint8)
+    mesh = SemanticMesh(np.zeros((100, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((100, 3), np.uint8),
+                        properties={"label": labels})
+    assert legend(mesh, lib) == [(lib.names[0], tuple(int(c) for c in lib.colors()[0])), ("unknown", UNKNOWN_COLOR)]
+    mesh.properties["label"] = np.zeros(100, np.uint8)
+    assert [name for name, _ in legend(mesh, lib)] == [lib.names[0]]

@@ -7,7 +7,7 @@ and read by ``read_sequence`` (layout in scenes/README.md).
     labels/NNNNNN.png 8-bit material index, 255 = unknown (optional; needs materials.json)
     instances/NNNNNN.png 16-bit instance id, 0 = background (optional)
     materials.json    list of material names     probes.json        see scenes.formats.probes
-    ground_truth.json {"scene": name, "instances": [...]} (optional)
+    ground_truth.json {"scene": name, "instances": [...], "synthetic": true if rendered} (optional)
 
 A frame known to be bad before decoding (a pose line that is not rigid, an image of another size than the
 others) keeps its number, since probes.json refers to frames by index: it is a fault of the ``LazyFrames``
@@ -122,7 +122,8 @@ def write_sequence(seq: Sequence, folder: str | Path) -> Path:
         _remove_stale(root / sub, len(lines) if sub in layers else 0)
     header = "# timestamp tx ty tz qx qy qz qw (camera-to-world; camera x right, y down, z forward)\n"
     atomic_write_bytes(root / "poses.txt", (header + "".join(lines)).encode("ascii"))
-    ground_truth = {"scene": seq.name, "instances": list(seq.instances)} if seq.instances else None
+    ground_truth = {"scene": seq.name, "instances": list(seq.instances), "synthetic": seq.synthetic} \
+        if seq.instances or seq.synthetic else None
     for name, data in (("materials.json", list(seq.materials)), ("probes.json", list(seq.probes)),
                        ("ground_truth.json", ground_truth)):
         if data:
@@ -241,12 +242,13 @@ def _read_materials(path: Path) -> list[str]:
     return m
 
 
-def _read_ground_truth(path: Path) -> list[dict[str, Any]]:
+def _read_ground_truth(path: Path) -> tuple[list[dict[str, Any]], bool]:
+    """(instances, whether the frames are synthetic) from ground_truth.json."""
     g = read_json(path)
     if not isinstance(g, dict) or not isinstance(g.get("instances"), list) or \
             not all(isinstance(x, dict) for x in g["instances"]):
         raise InputError(f"{path}: expected an object with an 'instances' list of objects")
-    return g["instances"]
+    return g["instances"], g.get("synthetic") is True
 
 
 def read_sequence(folder: str | Path, depth_scale: float | None = None) -> Sequence:
@@ -292,7 +294,7 @@ def read_sequence(folder: str | Path, depth_scale: float | None = None) -> Seque
     probes = parse_probes(read_json(probes_path), str(probes_path), n, intr.width, intr.height) \
         if probes_path.exists() else []
     gt_path = root / "ground_truth.json"
-    instances = _read_ground_truth(gt_path) if gt_path.exists() else []
+    instances, synthetic = _read_ground_truth(gt_path) if gt_path.exists() else ([], False)
     size = (intr.width, intr.height)
 
     def load(i: int) -> Frame:
@@ -313,7 +315,7 @@ def read_sequence(folder: str | Path, depth_scale: float | None = None) -> Seque
 
     frames = FolderFrames(poses, timestamps, load, ReadReport(notes=notes), faults)
     return Sequence(intrinsics=intr, frames=frames, materials=materials, instances=instances, probes=probes,
-                    scene=None, name=root.name, depth_scale=scale)
+                    scene=None, name=root.name, depth_scale=scale, synthetic=synthetic)
 
 
 def write_sequence_folder(seq: Sequence, folder: str | Path,

@@ -63,4 +63,4 @@ def close_range(frames: int = 60, *, width: int = 640, height: int = 480, step: 
         return f
 
     return Sequence(intrinsics=intr, frames=LazyFrames(poses, stamps, load), materials=scene.library.names,
-                    scene=scene, name="close_range")
+                    scene=scene, name="close_range", synthetic=True)

@@ -66,7 +66,7 @@ def make_scene(name: str, *, noise: bool = True, frames: int | None = None, widt
 
     instances, probes = ground_truth(scene, np.random.default_rng([seed, 0x6717]))
     return Sequence(intrinsics=intr, frames=LazyFrames(poses, timestamps, load), materials=scene.library.names,
-                    instances=instances, probes=probes, scene=scene, name=layout.name)
+                    instances=instances, probes=probes, scene=scene, name=layout.name, synthetic=True)
 
 
 def training_frames(seed: int, n: int, width: int, height: int) -> Iterator[Frame]:
