@@ -16,6 +16,8 @@ from scenes import make_scene
 from scenes.sequence import LazyFrames
 from scenes.synthetic.conditions import close_range
 
+BEFORE = {"room": "670 ms a frame, ATE 6.6 cm, 60/60 tracked", "close": "1/60 frames tracked"}
+"""The same rows before issue 13 (commit e465f53), measured on this machine on 2026-12-16."""
 ROOM_FRAMES = 60
 """The first 60 frames of the room's 180-frame loop: 4 cm and 2 degrees a frame, a third of the loop."""
 CLOSE_FRAMES = 60
@@ -38,8 +40,9 @@ def run() -> list[dict]:
     rows = []
     room = make_scene("room", noise=True, frames=180)
     close = close_range(CLOSE_FRAMES)
-    for label, seq, n, target in (("room", room, ROOM_FRAMES, None),
-                                  ("close range, 60% depth dropout, 7 mm a frame", close, CLOSE_FRAMES, 0.01)):
+    for key, label, seq, n, target in (("room", "room", room, ROOM_FRAMES, None),
+                                       ("close", "close range, 60% depth dropout, 7 mm a frame", close, CLOSE_FRAMES,
+                                        0.01)):
         ms, ate, used = _measure(seq, n, TrackingSettings())
         ms0, ate0, used0 = _measure(seq, n, TrackingSettings.before())
         rows.append({"name": f"tracking {label}: ms per frame", "value": ms, "unit": "ms",
@@ -48,5 +51,5 @@ def run() -> list[dict]:
                      **({"target": f"<= {target * 100:g}, >= 95% tracked", "ok": ate <= target and used >= 0.95 * n}
                         if target else {}),
                      "note": f"{used}/{n} frames tracked; depth-only full-resolution: ATE {ate0 * 100:.2f} cm, "
-                             f"{used0}/{n} tracked"})
+                             f"{used0}/{n} tracked; before issue 13: {BEFORE[key]}"})
     return rows
