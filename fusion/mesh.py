@@ -32,8 +32,9 @@ PROPERTIES = ("label", "confidence", "friction_mean", "friction_std", "entropy",
 _DTYPES = {"label": np.uint8, "segment": np.int32}
 """Property dtypes other than float32."""
 
-UNKNOWN_COLOR = (128, 128, 128)
-"""Colour of vertices without class evidence in the class colouring."""
+UNKNOWN_COLOR = (64, 64, 64)
+"""Colour of vertices without class evidence in the class colouring: a dark grey, apart from concrete's (150) and
+the other library colours."""
 _RAMP = np.array([[40, 20, 90], [45, 90, 150], [30, 150, 140], [100, 200, 90], [245, 225, 50]], dtype=np.float64)
 """Dark violet -> blue -> teal -> green -> yellow: light increases monotonically, readable in grey."""
 
