@@ -25,8 +25,6 @@ EXIT_USAGE = 2
 DEFAULTS = MapSettings()
 
 
-# ------------------------------------------------------------------------------------------------- progress
-
 class Progress:
     """A one-line progress bar on stderr: count, rate and time left; quiet when stderr is not a terminal
     unless ``always`` (then it prints a line every 10%). Called as ``progress(done, total)``."""
@@ -57,12 +55,15 @@ class Progress:
                   file=sys.stderr, flush=True)
 
 
-# ---------------------------------------------------------------------------------------------- helpers
+BAG_OPTIONS = {"color_topic": "colour image topic", "depth_topic": "depth image topic", "world_frame": "TF world "
+               "frame", "pose_topic": "pose topic (/tf, Odometry or PoseStamped)", "camera_frame": "camera's TF frame"}
 
-def _read_sequence(folder: str, fmt: str = "auto", intrinsics: str | None = None, depth_scale: float | None = None):
+
+def _read_sequence(folder: str, fmt: str = "auto", intrinsics: str | None = None, depth_scale: float | None = None,
+                   **bag_options: str | None):
     from scenes import read_any, read_report
 
-    seq, detected = read_any(folder, fmt, intrinsics, depth_scale)
+    seq, detected = read_any(folder, fmt, intrinsics, depth_scale, **bag_options)
     if len(seq.frames) == 0:
         raise InputError(f"{folder}: the sequence has no frames")
     return seq, detected, read_report(seq)
@@ -105,7 +106,8 @@ def cmd_process(a: argparse.Namespace) -> int:
     from scenes.formats.probes import parse_probes
 
     library = load_library(a.library) if a.library else default_library()
-    seq, fmt, report = _read_sequence(a.seq, a.format, a.intrinsics, a.depth_scale)
+    seq, fmt, report = _read_sequence(a.seq, a.format, a.intrinsics, a.depth_scale,
+                                      **{k: getattr(a, k) for k in BAG_OPTIONS})
     intr = seq.intrinsics
     probes = parse_probes(read_json(Path(a.probes)), a.probes, len(seq.frames), intr.width, intr.height) \
         if a.probes else []
@@ -199,23 +201,15 @@ def cmd_probe(a: argparse.Namespace) -> int:
 
 
 def cmd_query(a: argparse.Namespace) -> int:
-    import math
-
     from fusion import load_map
+    from fusion.query import point_report
 
     smap = load_map(a.map)
-    r = smap.query([a.point])
-    names = smap.library.names
+    print(json.dumps(point_report(smap, a.point), indent=1))
+    if a.plot:
+        from fusion.query_plot import write_query_plot
 
-    def num(x: float) -> float | None:
-        return round(float(x), 6) if math.isfinite(x) else None
-
-    observed = bool(r.observed[0])
-    print(json.dumps({"point": a.point, "observed": observed, "label": names[int(r.label[0])] if observed else None,
-                      "confidence": num(r.confidence[0]), "entropy": num(r.entropy[0]),
-                      "friction_mean": num(r.friction_mean[0]), "friction_std": num(r.friction_std[0]),
-                      "segment": int(r.segment[0]) or None,
-                      "probabilities": {n: num(p) for n, p in zip(names, r.probs[0])}}, indent=1))
+        print(f"wrote {write_query_plot(smap, a.point, a.plot)}", file=sys.stderr)
     return 0
 
 
@@ -243,22 +237,19 @@ def cmd_scene(a: argparse.Namespace) -> int:
 
 
 def cmd_view(a: argparse.Namespace) -> int:
-    from fusion import load_map, read_ply
     from fusion.render import mesh_panel, render_panels, show_window
+    from fusion.store import load_shown
 
+    if a.html:
+        from fusion.web import write_page
+
+        s = write_page(a.file, a.html)
+        print(f"wrote {s['path']}: {s['vertices']} vertices" + (f" (decimated from {s['decimated_from']})" if
+              s["decimated_from"] else "") + f", {s['bytes'] / 1e6:.1f} MB; open it in a browser")
+        return 0
     path = Path(a.file)
-    if path.suffix == ".npz":
-        smap = load_map(path)
-        mesh, library, cameras = smap.extract_mesh("class"), smap.library, smap.cameras
-    elif path.suffix == ".ply":
-        from inference.library import default_library
-
-        mesh, library, cameras = read_ply(path), default_library(), None
-    else:
-        raise InputError(f"{path}: can show a .ply mesh or a .npz map")
-    if not len(mesh.triangles):
-        raise InputError(f"{path}: the mesh has no triangles")
-    panel = mesh_panel(mesh, library, path.name, "class" if path.suffix == ".npz" else "rgb")
+    smap, mesh, library, cameras = load_shown(path)
+    panel = mesh_panel(mesh, library, path.name, "class" if smap is not None else "rgb")
     if os.environ.get("DISPLAY") and not a.screenshot:
         show_window(panel)
         return 0
@@ -342,9 +333,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("process", "map an RGB-D sequence folder: writes mesh.ply, mesh_friction.ply, map.npz, "
                        "summary.json and render.png to --out", cmd_process)
-    p.add_argument("seq", help="sequence folder (canonical, TUM RGB-D, Redwood, ScanNet or 7-Scenes layout)")
+    p.add_argument("seq", help="sequence folder (canonical, TUM RGB-D, Redwood, ScanNet or 7-Scenes layout) or a "
+                               "ROS bag (a ROS 1 .bag file, a ROS 2 bag folder)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--format", default="auto", choices=["auto", *FORMATS], help="sequence layout (default: detect)")
+    for key, what in BAG_OPTIONS.items():
+        p.add_argument(f"--{key.replace('_', '-')}", help=f"ROS bags: the {what} (default: detected)")
     p.add_argument("--depth-scale", type=_positive(float), help="depth units per metre, replacing the layout's "
                    "(TUM 5000; a RealSense recording in TUM layout stores millimetres: 1000)")
     p.add_argument("--segmenter", default="onnx", choices=SEGMENTERS,
@@ -395,6 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("query", "print class probabilities and friction at a point, as JSON", cmd_query)
     p.add_argument("map", help="map.npz")
     p.add_argument("--point", nargs=3, type=_finite, required=True, metavar=("X", "Y", "Z"))
+    p.add_argument("--plot", metavar="PNG", help="also draw the class probabilities and friction density there")
 
     p = add("export", "write the map's mesh as PLY with per-vertex label, confidence and friction", cmd_export)
     p.add_argument("map", help="map.npz")
@@ -414,9 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     progress_flag(p)
 
-    p = add("view", "show a mesh (.ply) or map (.npz); without a display, write a PNG", cmd_view)
+    p = add("view", "show a mesh (.ply) or map (.npz): a window, a PNG without a display, or a web page", cmd_view)
     p.add_argument("file", help=".ply or .npz")
     p.add_argument("--screenshot", help="write this PNG instead of opening a window")
+    p.add_argument("--html", metavar="FILE", help="write a self-contained web page (works offline) instead")
     return ap
 
 

@@ -8,7 +8,8 @@ been touched, each corner's belief is first its vision belief times its touch ev
 (``fusion.segments.Segments.posterior``). Friction: the
 point's belief is that mixture of its corners, so its pdf is sum_c w_c sum_i p_ci t_ci (eq. 6 per corner);
 its mean and variance come from ``inference.normal_gamma.friction_mean`` / ``friction_variance`` over the
-8k (corner, class) components. ``sample_tsdf`` interpolates the TSDF (and its gradient) for probes.
+8k (corner, class) components (``friction_mixture``; ``friction_density`` its pdf). ``sample_tsdf``
+interpolates the TSDF (and its gradient) for probes.
 """
 from __future__ import annotations
 
@@ -85,6 +86,23 @@ def sample_tsdf(smap: "SemanticMap", points: np.ndarray) -> tuple[np.ndarray, np
     return sdf, grad, ok
 
 
+def point_report(smap: "SemanticMap", point: Any) -> dict:
+    """What ``app.py query`` prints for one point: observed, label, confidence, entropy, friction mean and
+    std, segment and the class probabilities, rounded to 6 digits (None where not finite or unobserved)."""
+    r = query(smap, [point])
+    names = smap.library.names
+
+    def num(x: float) -> float | None:
+        return round(float(x), 6) if np.isfinite(x) else None
+
+    observed = bool(r.observed[0])
+    return {"point": [float(x) for x in point], "observed": observed,
+            "label": names[int(r.label[0])] if observed else None, "confidence": num(r.confidence[0]),
+            "entropy": num(r.entropy[0]), "friction_mean": num(r.friction_mean[0]),
+            "friction_std": num(r.friction_std[0]), "segment": int(r.segment[0]) or None,
+            "probabilities": {n: num(p) for n, p in zip(names, r.probs[0])}}
+
+
 def query(smap: "SemanticMap", points: Any) -> QueryResult:
     """Class probabilities, most likely class, confidence, entropy, friction mean and std at points (n, 3)."""
     points = as_points(points)
@@ -96,7 +114,10 @@ def query(smap: "SemanticMap", points: Any) -> QueryResult:
         for p in parts))))
 
 
-def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
+def _corner_beliefs(smap: "SemanticMap", points: np.ndarray) -> tuple[np.ndarray, ...]:
+    """For points (n, 3): corner voxels (n, 8, 3), flat indices (n, 8), trilinear factors (n, 8, 3), corner
+    weights w (n, 8), observed (n,), corner beliefs p_c (n, 8, k), corner root segments (n * 8,) and the
+    point's class probabilities (n, k) float64."""
     n, k = len(points), smap.k
     voxels, flat, factors = cells(smap, points)
     w = factors.prod(axis=2)
@@ -115,6 +136,52 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
     p_c = smap.segments.posterior(p_c.reshape(-1, k), seg, voxels.reshape(-1, 3) * smap.settings.voxel_size)
     p_c = p_c.reshape(n, 8, k)
     probs = np.einsum("nc,nck->nk", w, p_c)
+    return voxels, flat, factors, w, observed, p_c, seg, probs
+
+
+def friction_mixture(smap: "SemanticMap", points: Any) -> tuple[np.ndarray, ...]:
+    """The friction mixture of eq. (6) at points (n, 3) that ``query`` reports the mean and std of: weights
+    (n, 8k) and Normal-Gamma (a, kappa, b, gamma), each (n, 8k) float64. A point no corner of which has been
+    touched has the k prior components weighted by its class probabilities (the other 7k weights 0); a
+    touched one the 8k (corner, class) components. Its pdf is ``inference.normal_gamma.friction_pdf``."""
+    points = as_points(points)
+    n, k = len(points), smap.k
+    voxels, flat, _, w, _, p_c, _, probs = _corner_beliefs(smap, points)
+    prior = [np.tile(x.astype(np.float64), 8) for x in smap.ng_prior]
+    params = [np.broadcast_to(x, (n, 8 * k)).copy() for x in prior]
+    mix = np.zeros((n, 8 * k))
+    mix[:, :k] = probs
+    touched = smap.ng.own(flat.reshape(-1), voxels.reshape(-1, 3)).reshape(n, 8).any(axis=1)
+    if touched.any():
+        t = np.flatnonzero(touched)
+        own = smap.ng.read(flat[t].reshape(-1), voxels[t].reshape(-1, 3))
+        for out, x in zip(params, own):
+            out[t] = x.reshape(len(t), 8 * k).astype(np.float64)
+        mix[t] = (w[t, :, None] * p_c[t]).reshape(len(t), 8 * k)
+    return (mix, *params)
+
+
+def touched(smap: "SemanticMap", points: Any) -> np.ndarray:
+    """(n,) bool: whether any of the 8 voxels around each point holds Normal-Gamma parameters of its own (a
+    probe touched it), i.e. whether its ``friction_mixture`` is the 8k-component one."""
+    points = as_points(points)
+    out = np.zeros(len(points), dtype=bool)
+    for i in range(0, len(points), CHUNK):
+        voxels, flat, _ = cells(smap, points[i:i + CHUNK])
+        out[i:i + CHUNK] = smap.ng.own(flat.reshape(-1), voxels.reshape(-1, 3)).reshape(-1, 8).any(axis=1)
+    return out
+
+
+def friction_density(smap: "SemanticMap", points: Any, x: Any) -> np.ndarray:
+    """(n, m) the friction pdf of eq. (6) at points (n, 3), evaluated at friction values x (m,)."""
+    from inference.normal_gamma import friction_pdf
+
+    return friction_pdf(np.asarray(x, dtype=np.float64), *friction_mixture(smap, points))
+
+
+def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
+    n, k = len(points), smap.k
+    voxels, flat, factors, w, observed, p_c, seg, probs = _corner_beliefs(smap, points)
     # Points whose corners all hold the prior Normal-Gamma have a k-component mixture; the others the full
     # 8k-component one.
     prior = tuple(x.astype(np.float64) for x in smap.ng_prior)

@@ -75,6 +75,26 @@ def save_map(smap: SemanticMap, path: str | Path) -> Path:
     return atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
+def load_shown(path: str | Path) -> tuple[SemanticMap | None, Any, Any, list | None]:
+    """(map or None, mesh, library, camera poses or None) of a file to show: a map (.npz) and its class-coloured
+    mesh, or a mesh (.ply) written by this project with the shipped library's names. Anything else, or a mesh
+    without triangles, raises ``InputError`` naming the file."""
+    from fusion.ply import read_ply
+    from inference.library import default_library
+
+    p = Path(path)
+    if p.suffix == ".npz":
+        smap = load_map(p)
+        smap_mesh = (smap, smap.extract_mesh("class"), smap.library, smap.cameras)
+    elif p.suffix == ".ply":
+        smap_mesh = (None, read_ply(p), default_library(), None)
+    else:
+        raise InputError(f"{p}: can show a .ply mesh or a .npz map")
+    if not len(smap_mesh[1].triangles):
+        raise InputError(f"{p}: the mesh has no triangles")
+    return smap_mesh
+
+
 def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
     """Read a map written by ``save_map`` onto ``device``."""
     p = Path(path)

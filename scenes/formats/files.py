@@ -163,11 +163,17 @@ def decode_image(path: Path) -> np.ndarray:
         data = Path(path).read_bytes()
     except OSError as e:
         raise FrameError(f"{path}: cannot read ({e.__class__.__name__})") from None
+    return decode_bytes(data, str(path))
+
+
+def decode_bytes(data: bytes, where: str) -> np.ndarray:
+    """Decode a PNG or JPEG held in ``data`` as stored (BGR order for colour), as ``decode_image`` does; a
+    failure raises ``FrameError`` starting with ``where``."""
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise FrameError(f"{path}: cannot decode the image (corrupt, truncated or not an image)")
+        raise FrameError(f"{where}: cannot decode the image (corrupt, truncated or not an image)")
     if data[:2] == b"\xff\xd8" and not data.rstrip(b"\x00\r\n ").endswith(b"\xff\xd9"):
-        raise FrameError(f"{path}: truncated JPEG (no end-of-image marker)")
+        raise FrameError(f"{where}: truncated JPEG (no end-of-image marker)")
     return img
 
 
