@@ -225,26 +225,36 @@ def test_world_and_camera_frames_chosen(tmp_path, scene):
     assert np.allclose(seq.poses, MOUNT_BASE_LINK, atol=1e-6)
 
 
-@pytest.mark.parametrize("name, ros, poses", [("tf", 1, "tf"), ("png-tracked", 2, "none")])
-def test_same_mesh_as_the_canonical_folder(tmp_path, scene, name, ros, poses):
+@pytest.mark.parametrize("ros, color, depth, poses", [
+    (1, "rgb8", "16UC1", "tf"), (2, "bgr8", "compressedDepth", "tf"), (1, "png", "compressedDepth", "odom"),
+    (2, "jpeg", "16UC1", "odom"), (2, "png", "compressedDepth", "none")])
+def test_same_mesh_and_label_accuracy_as_the_canonical_folder(tmp_path, scene, ros, color, depth, poses):
+    """Issue 16: ROS 1 and 2, raw and compressed colour, poses from /tf with a static mount, from odometry or
+    none (tracked): the mesh of the canonical folder of the same frames (vertex counts within 1%, Chamfer under
+    a voxel), and the same accuracy of the bundled models' labels against the scene."""
     o3d = pytest.importorskip("open3d")
     from fusion import map_sequence
 
-    color = "rgb8" if poses == "tf" else "png"
-    bag = write_bag(scene, tmp_path / ("rec.bag" if ros == 1 else "rec"), ros, "sqlite3", color, "compressedDepth",
-                    poses=poses)
+    bag = write_bag(scene, tmp_path / ("rec.bag" if ros == 1 else "rec"), ros, "sqlite3", color, depth, poses=poses)
     folder = write_sequence(scene, tmp_path / "folder")
     if poses == "none":
         (folder / "poses.txt").unlink()  # a canonical recording without a trajectory: tracked
-    meshes = []
+    clouds, accuracy = [], []
     for source in (bag, folder):
-        v = np.asarray(map_sequence(source, segmenter="none", voxel_size=0.02).map.extract_mesh("class").vertices)
-        meshes.append(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(v)))
-    a, b = meshes
+        mesh = map_sequence(source, segmenter="onnx", voxel_size=0.02).map.extract_mesh("class")
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        clouds.append(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(v)))
+        world = v if poses != "none" else v @ scene.poses[0][:3, :3].T + scene.poses[0][:3, 3]
+        truth, _, dist = make_scene("cone", noise=False, frames=1).scene.closest(world)
+        near = dist < 0.02
+        accuracy.append(float(np.mean(mesh.properties["label"][near] == truth[near])))
+    a, b = clouds
     assert len(a.points) > 100
     assert abs(len(a.points) - len(b.points)) <= 0.01 * len(b.points)
     chamfer = np.mean(a.compute_point_cloud_distance(b)) + np.mean(b.compute_point_cloud_distance(a))
     assert chamfer < 0.02
+    assert abs(accuracy[0] - accuracy[1]) <= (0.03 if color == "jpeg" else 0.01), accuracy
+    assert min(accuracy) > 0.5
 
 
 # ------------------------------------------------------------------------------------------ streaming
