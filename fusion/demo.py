@@ -39,6 +39,7 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
     """Map one built-in scene, touch it like a robot (``fusion.robot``), draw it into ``out``; returns its
     per-object rows and label accuracies."""
     from fusion.render import mesh_panel, render_panels
+    from fusion.web import write_page
     from scenes import make_scene
     from scenes.synthetic.groundtruth import friction_truth
 
@@ -67,6 +68,7 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
                      "camouflaged": o["true_material"] != o["looks_like"]})
     write_ply(out / f"{name}_corrected.ply", after)
     save_map(smap, out / f"{name}_map.npz")
+    write_page(out / f"{name}_map.npz", out / f"{name}.html")
     contacts = np.array([d["point"] for d in drags if d["hit"]]).reshape(-1, 3)
     render_panels([mesh_panel(recolor(before, "rgb", library.colors()), library, f"{name}: colour", "rgb"),
                    mesh_panel(before, library, f"{name}: vision only"),

@@ -178,6 +178,7 @@ def test_demo_touches_like_a_robot_and_corrects_the_board(tmp_path, capsys):
     assert report["drags"] <= 3 * report["segments_touched"]
     assert report["accuracy_after"] > report["accuracy_before"]
     assert (tmp_path / "board.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "bundles three.js r187" in (tmp_path / "board.html").read_text()[:2000]  # the web viewer of the map
     for name in ("board_vision.ply", "board_corrected.ply", "board_map.npz"):
         assert (tmp_path / name).stat().st_size > 0
 
