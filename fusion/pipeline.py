@@ -38,6 +38,8 @@ SEGMENTERS = ("onnx", "labels", "none")
 """Named class-evidence sources: the bundled ONNX pipeline, the recording's ``labels/`` images, none."""
 TRUTH_EVERY = 2
 """Every n-th frame with label images is kept as ground truth for scoring the mesh."""
+DEPTH_WARNING = "depths of frame"
+"""How the implausible-depth warning begins (it is given once, and repeated in a no-usable-frame error)."""
 PLAUSIBLE_DEPTH = (0.1, 10.0)
 """Median depths (m) of a frame outside this range are implausible: the depth scale is likely wrong."""
 BUNDLED_MODELS_WARNING = ("the bundled segmentation models were trained on synthetic scenes only and mislabel "
@@ -231,7 +233,7 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
             save_checkpoint(run, folder)
     if not run.used:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
-        hint = "".join(f"; {w}" for w in run.warnings if w.startswith("depths of frame"))
+        hint = "".join(f"; {w}" for w in run.warnings if w.startswith(DEPTH_WARNING))
         raise InputError(f"no frame of the sequence could be used ({reasons}){hint}")
     return run
 
@@ -270,13 +272,13 @@ def _remap(seq: Any, library: MaterialLibrary, needed: bool) -> np.ndarray | Non
 def _check_depth_scale(run: MapRun, depth: np.ndarray, i: int) -> None:
     """Warn (once) when the first frame's median depth is implausible for the depth scale it was read with."""
     valid = depth[np.isfinite(depth) & (depth > 0)]
-    if not valid.size or any(w.startswith("depths of frame") for w in run.warnings):
+    if not valid.size or any(w.startswith(DEPTH_WARNING) for w in run.warnings):
         return
     median = float(np.median(valid))
     lo, hi = PLAUSIBLE_DEPTH
     if not lo <= median <= hi:
         scale = getattr(run.sequence, "depth_scale", None)
-        run.warnings.append(f"depths of frame {i} have a median of {median:.3g} m, implausible for "
+        run.warnings.append(f"{DEPTH_WARNING} {i} have a median of {median:.3g} m, implausible for "
                             f"{scale:g} units per metre; pass --depth-scale (TUM stores 5000 units per "
                             f"metre, RealSense and Kinect recorders 1000)")
 

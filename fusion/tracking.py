@@ -32,8 +32,8 @@ METHODS = {"hybrid": _ODOMETRY.Method.Hybrid, "point_to_plane": _ODOMETRY.Method
 
 @dataclass(frozen=True)
 class TrackingSettings:
-    """How frames are aligned; the defaults are the project's (``TrackingSettings.before()`` is the tracker
-    this replaced, kept for the benchmark's comparison)."""
+    """How frames are aligned; the defaults are the project's (``TrackingSettings.before()`` is the benchmark's
+    peer: depth only at full resolution without the fallback, the method of the tracker this replaced)."""
 
     method: str = "auto"
     """``hybrid`` (depth and intensity), ``point_to_plane`` (depth only), or ``auto``: hybrid for frames with
@@ -59,8 +59,13 @@ class TrackingSettings:
 
     @classmethod
     def before(cls) -> "TrackingSettings":
-        """The tracker before issue 13: depth only, full resolution, no fallback."""
+        """Depth only, full resolution, no frame-to-frame fallback: the old tracker's method (its model view and
+        acceptance check are this module's), the benchmark's peer."""
         return cls(method="point_to_plane", max_side=1 << 16, iterations=(20, 10, 5), frame_to_frame=False)
+
+    def __post_init__(self) -> None:
+        if self.method not in ("auto", *METHODS):
+            raise InputError(f"tracking method must be auto, {' or '.join(METHODS)}; got {self.method!r}")
 
     def method_for(self, depth: np.ndarray) -> str:
         """The odometry method for a frame with this depth image (see ``method``)."""

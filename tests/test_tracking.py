@@ -131,6 +131,8 @@ def test_tracking_settings_before_is_the_depth_only_full_resolution_tracker():
 
 
 def test_colour_joins_depth_where_depth_is_poor():
+    with pytest.raises(InputError, match="tracking method"):
+        TrackingSettings(method="icp")
     s = TrackingSettings()
     poor = np.zeros((H, W), np.float32)
     poor[:, : W // 3] = 1.0
