@@ -397,9 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--color", default="class", choices=["class", "friction", "entropy", "rgb"],
                    help="vertex colours (default class)")
 
-    p = add("scene", "write a synthetic sequence (cone, board, ice, room or random:SEED) in the canonical "
-                     "format", cmd_scene)
-    p.add_argument("name", help="cone, board, ice, room or random:SEED")
+    p = add("scene", "write a synthetic sequence (a named scene or a random one) in the canonical format", cmd_scene)
+    p.add_argument("name", help="cone, board, ice, room, random:SEED (ground) or random-room:SEED (indoor)")
     p.add_argument("--out", required=True, help="sequence folder to write")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
                    help="simulate RealSense D435 depth noise (default on)")

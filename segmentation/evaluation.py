@@ -3,7 +3,8 @@
 ``heldout_scores`` runs a segmenter on frames of ``random:SEED`` scenes and scores the SegFormer-only and the
 mask-averaged predictions over the pixels of non-camouflaged surfaces (a camouflaged object is excluded: its
 label is its true material, which no appearance model can see). ``camouflage_scores`` measures, on the named
-scenes, how much of each camouflaged object comes out as the material it imitates.
+scenes, how much of each camouflaged object comes out as the material it imitates. ``scene_scores`` scores one
+scene whole (a camouflaged object counted as its look-alike) with the mask model's instance matching.
 """
 from __future__ import annotations
 
@@ -52,21 +53,69 @@ class MaskQuality:
     purity: np.ndarray
 
 
-def mask_quality(masks: np.ndarray, instances: np.ndarray, min_pixels: int = 100) -> MaskQuality:
-    """Compare (N, H, W) bool predicted masks with an H×W ground-truth instance map (0: no surface)."""
+def _overlaps(masks: np.ndarray, instances: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel intersections (N, G) of N predicted masks with the instance ids 0..G-1, the instances' areas (G,)
+    and their IoUs (N, G)."""
     ids = instances.astype(np.int64).ravel()
     g = int(ids.max()) + 1
     inter = np.stack([np.bincount(ids[m.ravel()], minlength=g) for m in masks]) if len(masks) else \
         np.zeros((0, g), np.int64)
     gt_area = np.bincount(ids, minlength=g)
+    union = inter.sum(axis=1)[:, None] + gt_area[None, :] - inter
+    return inter, gt_area, np.divide(inter, union, out=np.zeros(inter.shape), where=union > 0)
+
+
+def mask_quality(masks: np.ndarray, instances: np.ndarray, min_pixels: int = 100) -> MaskQuality:
+    """Compare (N, H, W) bool predicted masks with an H×W ground-truth instance map (0: no surface)."""
+    inter, gt_area, iou = _overlaps(masks, instances)
     pred_area = inter.sum(axis=1)
-    union = pred_area[:, None] + gt_area[None, :] - inter
-    iou = np.divide(inter, union, out=np.zeros(inter.shape), where=union > 0)
     big = np.flatnonzero(gt_area >= min_pixels)
     big = big[big > 0]
     best = iou[:, big].max(axis=0) if len(masks) else np.zeros(len(big))
     purity = inter.max(axis=1) / np.maximum(pred_area, 1)
     return MaskQuality(best, purity[pred_area > 0])
+
+
+@dataclass(frozen=True)
+class InstanceMatching:
+    """Ground-truth objects (of at least ``min_pixels`` in a frame, counted per frame), how many of them one
+    predicted mask matches with IoU >= ``iou``, and how many share a mask with another object (the mask that
+    covers most of the object also covers at least half of another one)."""
+
+    objects: int
+    matched: int
+    shared: int
+
+    def __add__(self, other: InstanceMatching) -> InstanceMatching:
+        return InstanceMatching(self.objects + other.objects, self.matched + other.matched,
+                                self.shared + other.shared)
+
+    @property
+    def matched_share(self) -> float:
+        return self.matched / max(self.objects, 1)
+
+    @property
+    def shared_share(self) -> float:
+        return self.shared / max(self.objects, 1)
+
+
+MATCH_IOU = 0.7
+"""IoU at which a predicted mask counts as matching a ground-truth object (the segments issue's measure)."""
+
+
+def instance_matching(masks: np.ndarray, instances: np.ndarray, min_pixels: int = 100,
+                      iou: float = MATCH_IOU) -> InstanceMatching:
+    """Match (N, H, W) bool predicted masks to an H×W ground-truth instance map (0: no surface)."""
+    inter, gt_area, ious = _overlaps(masks, instances)
+    objects = np.flatnonzero(gt_area >= min_pixels)
+    objects = objects[objects > 0]
+    if not len(masks) or not len(objects):
+        return InstanceMatching(len(objects), 0, 0)
+    matched = int((ious[:, objects].max(axis=0) >= iou).sum())
+    holds_half = inter[:, objects] >= 0.5 * gt_area[objects]  # (N, objects): the mask covers half the object
+    best = inter[:, objects].argmax(axis=0)
+    shared = int(sum(holds_half[b, j] and holds_half[b].sum() > 1 for j, b in enumerate(best)))
+    return InstanceMatching(len(objects), matched, shared)
 
 
 @dataclass(frozen=True)
@@ -145,3 +194,50 @@ def camouflage_scores(segmenter: Segmenter, scene: str, frames: int = 3, width: 
         out.append(CamouflageScore(scene, obj.name, obj.material, obj.look, c[lib.index(obj.look)] / total,
                                    c[lib.index(obj.material)] / total, int(c.sum())))
     return out
+
+
+@dataclass(frozen=True)
+class SceneScores:
+    """Scores of a segmenter on frames of one synthetic scene, a camouflaged object counted as the material
+    it imitates: confusion matrices of the SegFormer-only and the mask-averaged predictions and the mask
+    model's instance matching."""
+
+    scene: str
+    segformer: np.ndarray
+    fused: np.ndarray
+    instances: InstanceMatching
+    frames: int
+
+    @property
+    def miou_segformer(self) -> float:
+        return mean_iou(self.segformer)
+
+    @property
+    def miou_fused(self) -> float:
+        return mean_iou(self.fused)
+
+
+def apparent_labels(seq: Sequence, labels: np.ndarray, instances: np.ndarray) -> np.ndarray:
+    """``labels`` with each camouflaged object's pixels relabelled as the material it looks like."""
+    out = labels.copy()
+    for i, obj in zip(seq.scene.instance_ids, seq.scene.objects):
+        if obj.look != obj.material:
+            out[instances == i] = seq.scene.library.index(obj.look)
+    return out
+
+
+def scene_scores(segmenter: Segmenter, scene: str, frames: int = 8, width: int = 320,
+                 height: int = 240) -> SceneScores:
+    """Score ``segmenter`` on ``frames`` frames spread over the trajectory of ``scene`` (a named scene or
+    ``random:SEED`` / ``random-room:SEED``)."""
+    seq = make_scene(scene, frames=frames, width=width, height=height)
+    k = segmenter.k
+    seg_conf, fused_conf = np.zeros((k, k), np.int64), np.zeros((k, k), np.int64)
+    matching = InstanceMatching(0, 0, 0)
+    for frame in seq.frames:
+        parts = segmenter.predict_parts(frame.color)
+        truth = apparent_labels(seq, frame.labels, frame.instances)
+        seg_conf += confusion(parts.class_probs.argmax(axis=2), truth, k)
+        fused_conf += confusion(parts.probs.argmax(axis=2), truth, k)
+        matching += instance_matching(parts.instances.masks, frame.instances)
+    return SceneScores(scene, seg_conf, fused_conf, matching, len(seq.frames))

@@ -9,6 +9,7 @@ import pytest
 from inference.errors import InputError
 from inference.library import default_library, heldout_samples
 from scenes import Intrinsics, NAMED_SCENES, make_scene, random_scene, training_frames
+from scenes.synthetic.layouts import random_room
 from scenes.poses import matrix_to_quaternion, quaternion_to_matrix, rotation_error
 from scenes.synthetic import textures
 from scenes.synthetic.groundtruth import MIN_FRICTION, PROBE_SAMPLES
@@ -312,6 +313,27 @@ def test_random_scenes_are_seeded_and_never_named() -> None:
     assert seq.name == "random:3" and seq.frames[1].labels is not None
 
 
+def test_random_rooms_are_seeded_closed_rooms_seen_from_inside_at_indoor_distances() -> None:
+    named = [_signature(f()) for f in NAMED_LAYOUTS.values()]
+    sigs = [_signature(random_room(s)) for s in range(8)]
+    assert sigs[2] == _signature(random_room(2)) and len({repr(s) for s in sigs}) == len(sigs)
+    assert not any(s == n for s in sigs for n in named)
+    depths = []
+    for seed in range(4):
+        seq = make_scene(f"random-room:{seed}", frames=6, width=64, height=48)
+        names = [o.name for o in seq.scene.objects]
+        assert sum(n.startswith("wall") for n in names) == 4 and len(names) >= 5 + 6
+        lo, hi = seq.scene.bounds()
+        for frame in seq.frames:
+            eye = frame.pose[:3, 3]
+            assert (lo[:2] < eye[:2]).all() and (eye[:2] < hi[:2]).all() and 0.3 < eye[2] < 2.0
+            assert (frame.labels < 255).all(), "a closed room leaves no pixel without a surface"
+            depths.append(frame.depth[frame.depth > 0])
+        assert len(seq.instances) == len(names), "every object has a reachable probe point"
+    d = np.concatenate(depths)
+    assert np.percentile(d, 5) < 1.0 and np.percentile(d, 95) > 2.0
+
+
 def test_training_frames() -> None:
     frames = list(training_frames(seed=1, n=10, width=48, height=36))
     assert len(frames) == 10
@@ -323,12 +345,14 @@ def test_training_frames() -> None:
         assert np.isin(f.labels, [*range(len(LIB)), 255]).all()
     assert len({f.labels.tobytes() for f in frames}) == 10
     assert len(set().union(*(set(np.unique(f.labels)) for f in frames)) - {255}) >= 5
+    rooms = [f for f in training_frames(seed=1, n=48, width=48, height=36) if (f.labels < 255).all()]
+    assert 8 <= len(rooms) <= 40, "indoor rooms (no sky) and ground scenes are both drawn"
 
 
 # ------------------------------------------------------------------------------------------------- API
 
 def test_make_scene_rejects_bad_arguments() -> None:
-    for kwargs in ({"name": "castle"}, {"name": "random:x"}, {"name": "cone", "frames": 0},
+    for kwargs in ({"name": "castle"}, {"name": "random:x"}, {"name": "random-room:-1"}, {"name": "cone", "frames": 0},
                    {"name": "cone", "width": 0}, {"name": "cone", "seed": -1}):
         with pytest.raises(InputError):
             make_scene(**kwargs)

@@ -14,7 +14,7 @@ from onnx import TensorProto, helper, numpy_helper
 from inference.errors import InputError
 from inference.library import default_library
 from segmentation import FastSAM, LabelMap, SegFormer, Segmenter, dms_label_map
-from segmentation.evaluation import class_iou, confusion, mask_quality, mean_iou
+from segmentation.evaluation import apparent_labels, class_iou, confusion, instance_matching, mask_quality, mean_iou
 from segmentation.fastsam import PAD_VALUE, Letterbox, box_iou, cxcywh_to_xyxy, decode, letterbox, nms, postprocess
 from segmentation.regions import average_in_regions, mask_regions
 from segmentation.segformer import IMAGENET_MEAN, IMAGENET_STD, pixel_values, probabilities
@@ -328,3 +328,32 @@ def test_mask_quality_by_hand() -> None:
     q = mask_quality(masks, inst, min_pixels=1)
     np.testing.assert_allclose(q.best_iou, [1.0, 0.5])
     np.testing.assert_allclose(q.purity, [1.0, 0.5])
+
+
+def test_instance_matching_counts_objects_matched_at_iou_07_and_objects_sharing_a_mask() -> None:
+    inst = np.zeros((10, 20), np.uint16)
+    inst[:, :5], inst[:, 5:10], inst[:, 10:], inst[0, 0] = 1, 2, 3, 4  # object 4: one pixel, too small
+    exact = inst == 1
+    loose = (inst == 2) | (inst == 3) & (np.arange(20) < 13)  # IoU 50/80 with object 2: below 0.7
+    merged = (inst == 2) | (inst == 3)  # holds all of 2 and all of 3
+    m = instance_matching(np.stack([exact, loose]), inst, min_pixels=2)
+    assert (m.objects, m.matched, m.shared) == (3, 1, 0)
+    m = instance_matching(np.stack([exact, merged]), inst, min_pixels=2)
+    assert (m.objects, m.matched, m.shared) == (3, 1, 2) and m.matched_share == pytest.approx(1 / 3)
+    m += instance_matching(np.stack([exact, inst == 2, inst == 3]), inst, min_pixels=2)
+    assert (m.objects, m.matched, m.shared) == (6, 4, 2)
+    assert instance_matching(np.zeros((0, 10, 20), bool), inst, min_pixels=2).matched == 0
+
+
+def test_camouflaged_objects_are_scored_as_the_material_they_imitate() -> None:
+    from scenes import make_scene
+
+    seq = make_scene("cone", frames=1, width=64, height=48)
+    frame = seq.frames[0]
+    cone = next(i for i, o in zip(seq.scene.instance_ids, seq.scene.objects) if o.name == "traffic cone")
+    lib = seq.scene.library
+    apparent = apparent_labels(seq, frame.labels, frame.instances)
+    on_cone = frame.instances == cone
+    assert on_cone.any() and (apparent[on_cone] == lib.index("concrete")).all()
+    assert (frame.labels[on_cone] == lib.index("hard_rubber")).all()
+    np.testing.assert_array_equal(apparent[~on_cone], frame.labels[~on_cone])

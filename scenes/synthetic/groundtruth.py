@@ -40,20 +40,31 @@ def friction_truth(material: Material, rng: np.random.Generator,
     return friction, samples
 
 
+_FALLBACK_DIRECTIONS = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0))
+
+
 def probe_point(scene: SyntheticScene, instance: int) -> np.ndarray:
-    """A point on the surface of ``instance`` that a probe coming along its ``probe_direction`` can touch.
+    """A point on the surface of ``instance`` that a probe coming along its ``probe_direction`` can touch
+    (failing that, along the first of down, +x, -x, +y, -y that can: furniture crowded by other things).
 
     Rays along that direction are cast on a grid over the object's extent from just before it; among the
     rays whose first hit is the object (and whose start is in free space), the one farthest from any ray
     that misses it is chosen, so the probe lands well inside a face and clear of other objects.
     """
     obj = scene.objects[instance - 1]
-    d = np.asarray(obj.probe_direction, dtype=np.float64)
-    d /= np.linalg.norm(d)
+    for direction in (obj.probe_direction, *_FALLBACK_DIRECTIONS):
+        point = _probe_along(scene, instance, np.asarray(direction, dtype=np.float64))
+        if point is not None:
+            return point
+    raise RuntimeError(f"scene {scene.name!r}: no probe can reach {obj.name!r}")
+
+
+def _probe_along(scene: SyntheticScene, instance: int, d: np.ndarray) -> np.ndarray | None:
+    d = d / np.linalg.norm(d)
     a = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
     a /= np.linalg.norm(a)
     b = np.cross(d, a)
-    v = obj.world_mesh().vertices
+    v = scene.objects[instance - 1].world_mesh().vertices
     pa, pb, pd = v @ a, v @ b, v @ d
     ga = np.linspace(pa.min(), pa.max(), _GRID + 2)[1:-1]
     gb = np.linspace(pb.min(), pb.max(), _GRID + 2)[1:-1]
@@ -62,7 +73,7 @@ def probe_point(scene: SyntheticScene, instance: int) -> np.ndarray:
     hits = scene.raycast(origins, d)
     ok = (hits.instance == instance) & ~scene.inside(origins)
     if not ok.any():
-        raise RuntimeError(f"scene {scene.name!r}: no probe can reach {obj.name!r} from {obj.probe_direction}")
+        return None
     mask = np.pad(ok.reshape(_GRID, _GRID).astype(np.uint8), 1)
     clearance = cv2.distanceTransform(mask, cv2.DIST_L2, 3)[1:-1, 1:-1].reshape(-1)
     best = int(np.argmax(clearance))

@@ -112,15 +112,18 @@ def ice_layout() -> Layout:
     ], _orbit_path(1.4, 1.2, -90, 240, 0.0), 40)
 
 
-def _walls(half: float, height: float, material: str, sides: tuple[str, ...]) -> list[SceneObject]:
-    """Walls 10 cm thick just outside a floor spanning [-half, half]^2, on the given sides (+x, -x, +y, -y)."""
-    span = 2 * half + 0.2
-    spec = {"+x": ((half + 0.05, 0.0), 90, (1.0, 0.0, 0.0)), "-x": ((-half - 0.05, 0.0), 90, (-1.0, 0.0, 0.0)),
-            "+y": ((0.0, half + 0.05), 0, (0.0, 1.0, 0.0)), "-y": ((0.0, -half - 0.05), 0, (0.0, -1.0, 0.0))}
+def _walls(half: float | tuple[float, float], height: float, material: str | dict[str, str],
+           sides: tuple[str, ...]) -> list[SceneObject]:
+    """Walls 10 cm thick just outside a floor spanning [-hx, hx] x [-hy, hy] (``half`` is hx = hy or the pair),
+    on the given sides (+x, -x, +y, -y); ``material`` is one for all or one per side."""
+    hx, hy = (half, half) if np.isscalar(half) else half
+    spec = {"+x": ((hx + 0.05, 0.0), 90, (1.0, 0.0, 0.0), hy), "-x": ((-hx - 0.05, 0.0), 90, (-1.0, 0.0, 0.0), hy),
+            "+y": ((0.0, hy + 0.05), 0, (0.0, 1.0, 0.0), hx), "-y": ((0.0, -hy - 0.05), 0, (0.0, -1.0, 0.0), hx)}
     out = []
     for side in sides:
-        (x, y), yaw, probe = spec[side]
-        out.append(SceneObject(f"wall {side}", box(span, 0.1, height), material, _pose(x, y, yaw_deg=yaw),
+        (x, y), yaw, probe, along = spec[side]
+        mat = material if isinstance(material, str) else material[side]
+        out.append(SceneObject(f"wall {side}", box(2 * along + 0.2, 0.1, height), mat, _pose(x, y, yaw_deg=yaw),
                                texture_offset=(0.37 * len(out), 0.0), probe_direction=probe))
     return out
 
@@ -237,3 +240,144 @@ def random_scene(seed: int, camouflage: float = 0.0) -> Layout:
     path = _orbit_path(radius, rng.uniform(0.7, 1.6), rng.uniform(0, 360), rng.uniform(90, 360),
                        rng.uniform(0.0, 0.3))
     return Layout(f"random:{seed}", objects, path, 40, light)
+
+
+INDOOR_FLOOR_MATERIALS = ("carpet", "concrete", "flooring", "plywood", "wood", "painted_wall", "metal", "plastic")
+"""Floors of ``random_room``: what indoor floors are made of or painted as."""
+
+
+def _furniture(kind: str, rng: np.random.Generator, names: list[str]) -> list[tuple[str, TriMesh, str, float, float]]:
+    """One piece of furniture of ``kind`` as parts ``(name, mesh, material, footprint radius, top z)``, in
+    its own frame (floor at z = 0)."""
+    pick = lambda: str(rng.choice(names))  # noqa: E731
+    if kind == "table":
+        sx, sy, h = rng.uniform(0.6, 1.6), rng.uniform(0.45, 0.9), rng.uniform(0.45, 0.8)
+        r = rng.uniform(0.015, 0.04)
+        legs = merge([frustum(r, r, h - 0.04, 10).transformed(_pose(ax * (sx / 2 - 0.06), ay * (sy / 2 - 0.06)))
+                      for ax in (-1, 1) for ay in (-1, 1)])
+        return [("table top", _lifted(box(sx, sy, 0.04), h - 0.04), pick(), 0.5 * np.hypot(sx, sy), h),
+                ("table legs", legs, pick(), 0.5 * np.hypot(sx, sy), h)]
+    if kind == "cabinet":
+        sx, sy, h = rng.uniform(0.4, 1.3), rng.uniform(0.3, 0.6), rng.uniform(0.5, 2.0)
+        return [("cabinet", box(sx, sy, h), pick(), 0.5 * np.hypot(sx, sy), h)]
+    if kind == "rug":
+        sx, sy = rng.uniform(0.5, 2.2), rng.uniform(0.4, 1.6)
+        return [("rug", box(sx, sy, rng.uniform(0.005, 0.02)), pick(), 0.5 * np.hypot(sx, sy), 0.02)]
+    if kind == "sheet":
+        sx, h = rng.uniform(0.4, 1.3), rng.uniform(0.5, 1.6)
+        return [("sheet", box(sx, 0.02, h), pick(), 0.5 * sx, h)]
+    if kind == "pillar":
+        s = rng.uniform(0.15, 0.45)
+        return [("pillar", box(s, s, 3.2), pick(), 0.71 * s, 3.2)]
+    if kind == "tray":
+        sx, sy = rng.uniform(0.25, 0.7), rng.uniform(0.25, 0.7)
+        return [("tray", box(sx, sy, rng.uniform(0.03, 0.08)), pick(), 0.5 * np.hypot(sx, sy), 0.08)]
+    mesh, radius = _random_mesh(kind, rng)
+    return [(kind, mesh, pick(), radius, float(mesh.bounds()[1][2]))]
+
+
+_ROOM_KINDS = ("table", "cabinet", "rug", "sheet", "pillar", "tray", *_KINDS)
+
+
+def random_room(seed: int, camouflage: float = 0.0) -> Layout:
+    """A random indoor room from ``seed``: 2.5-6 m by 2.5-6 m, 2.2-3 m high, walls of one or several
+    materials, often a ceiling, 6-15 pieces of furniture and objects (tables with legs, cabinets, rugs, sheets
+    against the walls, pillars, trays, the random scenes' shapes; small things on tables), random light and
+    exposure, and a hand-held walk inside the room at 0.4-1.9 m looking across it (surfaces 0.3-6 m away).
+    Each object wears another material's look with probability ``camouflage``."""
+    rng = np.random.default_rng([seed, 0x400A])
+    names = default_library().names
+    hx, hy = rng.uniform(1.25, 3.0, size=2)
+    height = rng.uniform(2.2, 3.0)
+    objects = [_floor(str(rng.choice(INDOOR_FLOOR_MATERIALS)), 2 * hx, 2 * hy, tuple(rng.uniform(0, 2, 2)))]
+    sides = ("+x", "-x", "+y", "-y")
+    wall = str(rng.choice(WALL_MATERIALS))
+    objects += _walls((hx, hy), height, {s: wall if rng.uniform() < 0.7 else str(rng.choice(WALL_MATERIALS))
+                                         for s in sides}, sides)
+    if rng.uniform() < 0.7:
+        objects.append(SceneObject("ceiling", box(2 * hx + 0.2, 2 * hy + 0.2, 0.05), str(rng.choice(WALL_MATERIALS)),
+                                   _pose(z=height), texture_offset=tuple(rng.uniform(0, 2, 2)),
+                                   probe_direction=(0.0, 0.0, 1.0)))
+    placed: list[tuple[float, float, float, float]] = []  # x, y, footprint radius, top z
+    tops: list[tuple[float, float, float, float]] = []  # table tops: x, y, half size, z
+
+    def add(name: str, mesh: TriMesh, material: str, pose: np.ndarray,
+            probe: tuple[float, float, float] = (0.0, 0.0, -1.0)) -> None:
+        look = str(rng.choice([n for n in names if n != material])) if rng.uniform() < camouflage else None
+        objects.append(SceneObject(f"{name} {len(objects)}", mesh, material, pose, looks_like=look,
+                                   texture_offset=tuple(rng.uniform(0, 2, 2)), probe_direction=probe))
+
+    for _ in range(int(rng.integers(6, 16))):
+        kind = str(rng.choice(_ROOM_KINDS))
+        parts = _furniture(kind, rng, names)
+        radius, top = parts[0][3], max(p[4] for p in parts)
+        against_wall = kind in ("cabinet", "sheet") or (kind == "pillar" and rng.uniform() < 0.5)
+        for _ in range(50):
+            side = int(rng.integers(4))
+            if against_wall:
+                depth = 0.3 if kind == "cabinet" else 0.02
+                along = rng.uniform(-1, 1) * ((hy if side < 2 else hx) - radius)
+                x, y, yaw = ((hx - depth, along, 90.0), (-hx + depth, along, 90.0),
+                             (along, hy - depth, 0.0), (along, -hy + depth, 0.0))[side]
+            else:
+                x, y = rng.uniform(-hx + radius, hx - radius), rng.uniform(-hy + radius, hy - radius)
+                yaw = rng.uniform(0, 360)
+            if all(np.hypot(x - px, y - py) > radius + pr + 0.05 for px, py, pr, _ in placed):
+                placed.append((x, y, radius, top))
+                # Probes reach vertical things from the room's side (towards their wall), legs sideways.
+                outwards = ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0))[side]
+                for name, mesh, material, _, _ in parts:
+                    probe = outwards if against_wall and kind != "cabinet" else \
+                        (1.0, 0.0, 0.0) if name == "table legs" or (kind == "pillar") else (0.0, 0.0, -1.0)
+                    add(name, mesh, material, _pose(x, y, yaw_deg=yaw), probe)
+                if kind == "table":
+                    tops.append((x, y, 0.25 * radius, top))
+                break
+    for x, y, half, z in tops:
+        for _ in range(int(rng.integers(0, 3))):
+            mesh, _ = _random_mesh(str(rng.choice(("box", "cylinder", "cone", "rock"))), rng)
+            mesh = mesh.transformed(np.diag([0.5, 0.5, 0.5, 1.0]))
+            add("on table", mesh, str(rng.choice(names)), _pose(x + rng.uniform(-half, half),
+                                                                y + rng.uniform(-half, half), z))
+    elevation = np.radians(rng.uniform(30, 85))
+    azimuth = rng.uniform(0, 2 * np.pi)
+    light = Lighting((np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)),
+                     ambient=rng.uniform(0.2, 0.65), diffuse=rng.uniform(0.3, 0.9))
+    eyes, targets = _room_walk(rng, hx, hy, placed)
+
+    def path(n: int, seed: int) -> np.ndarray:
+        return hand_held(walk_through(eyes, targets, n), seed)
+
+    return Layout(f"random-room:{seed}", objects, path, 60, light)
+
+
+def _room_walk(rng: np.random.Generator, hx: float, hy: float,
+               placed: list[tuple[float, float, float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Waypoints of a walk inside the room whose path keeps clear of the furniture it would walk into, and
+    the points it looks at: mostly furniture a metre or more away, sometimes anywhere, sometimes the floor
+    close by."""
+    m = 0.35
+    for attempt in range(60):
+        k = int(rng.integers(3, 6))
+        eyes = np.column_stack([rng.uniform(-hx + m, hx - m, k), rng.uniform(-hy + m, hy - m, k),
+                                rng.uniform(0.4, 1.9, k)])
+        s = np.linspace(0.0, 1.0, 40)
+        path = np.vstack([a + (b - a) * t for a, b in zip(eyes[:-1], eyes[1:]) for t in s])
+        clear = all(((np.hypot(path[:, 0] - x, path[:, 1] - y) > r + 0.2) | (path[:, 2] > top + 0.25)).all()
+                    for x, y, r, top in placed)
+        if clear or attempt == 59:
+            break
+    targets = np.empty((k, 3))
+    for j in range(k):
+        for _ in range(20):  # mostly furniture, at least a metre away
+            if placed and rng.uniform() < 0.65:
+                x, y, _, top = placed[int(rng.integers(len(placed)))]
+                targets[j] = (x, y, rng.uniform(0.0, min(top, 1.2)))
+            else:
+                targets[j] = (rng.uniform(-hx, hx), rng.uniform(-hy, hy), rng.uniform(0.0, 1.2))
+            if np.hypot(*(targets[j, :2] - eyes[j, :2])) > 1.0:
+                break
+    near = rng.uniform(size=k) < 0.2
+    direction = rng.normal(size=(k, 3)) * (1.0, 1.0, 0.3) - (0.0, 0.0, 0.6)
+    targets[near] = eyes[near] + 0.8 * direction[near] / np.linalg.norm(direction[near], axis=1, keepdims=True)
+    return eyes, targets

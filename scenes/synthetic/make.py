@@ -9,7 +9,7 @@ from inference.errors import InputError
 from scenes.camera import Intrinsics
 from scenes.sequence import Frame, LazyFrames, Sequence
 from scenes.synthetic.groundtruth import ground_truth
-from scenes.synthetic.layouts import NAMED_LAYOUTS, NAMED_SCENES, Layout, random_scene
+from scenes.synthetic.layouts import NAMED_LAYOUTS, NAMED_SCENES, Layout, random_room, random_scene
 from scenes.synthetic.render import render
 from scenes.synthetic.scene import SyntheticScene
 from scenes.synthetic.sensor import DepthNoise, d435_intrinsics
@@ -19,6 +19,8 @@ FPS = 30.0
 RANDOM_CAMOUFLAGE = 0.25
 """Probability that an object of a ``random:SEED`` scene looks like another material (training uses 0)."""
 TRAINING_FRAMES_PER_SCENE = 8
+TRAINING_ROOM_SHARE = 0.5
+"""Share of the training scenes that are ``random_room`` rooms (the rest ``random_scene`` ground scenes)."""
 
 
 def _check_int(name: str, value: object, minimum: int) -> int:
@@ -32,12 +34,14 @@ def _layout(name: str) -> Layout:
         raise InputError(f"scene name must be a string, got {name!r}")
     if name in NAMED_LAYOUTS:
         return NAMED_LAYOUTS[name]()
-    if name.startswith("random:"):
-        tail = name[len("random:"):]
-        if not (tail.isascii() and tail.isdigit()):
-            raise InputError(f"scene {name!r}: expected random:SEED with SEED a non-negative integer")
-        return random_scene(int(tail), camouflage=RANDOM_CAMOUFLAGE)
-    raise InputError(f"unknown scene {name!r}; choose one of {', '.join(NAMED_SCENES)} or random:SEED")
+    for prefix, make in (("random:", random_scene), ("random-room:", random_room)):
+        if name.startswith(prefix):
+            tail = name[len(prefix):]
+            if not (tail.isascii() and tail.isdigit()):
+                raise InputError(f"scene {name!r}: expected {prefix}SEED with SEED a non-negative integer")
+            return make(int(tail), camouflage=RANDOM_CAMOUFLAGE)
+    raise InputError(f"unknown scene {name!r}; choose one of {', '.join(NAMED_SCENES)}, random:SEED (ground) "
+                     "or random-room:SEED (indoor)")
 
 
 def _frame_rng(seed: int, index: int) -> np.random.Generator:
@@ -46,7 +50,7 @@ def _frame_rng(seed: int, index: int) -> np.random.Generator:
 
 def make_scene(name: str, *, noise: bool = True, frames: int | None = None, width: int = 640,
                height: int = 480, seed: int = 0) -> Sequence:
-    """A synthetic sequence of the scene ``name`` (cone, board, ice, room, or random:SEED).
+    """A synthetic sequence of the scene ``name`` (cone, board, ice, room, random:SEED or random-room:SEED).
 
     ``frames`` samples the scene's default trajectory that many times (None: its default count); ``seed``
     drives the hand-held shake, the sensor noise (``noise`` switches it) and the ground-truth friction
@@ -71,7 +75,8 @@ def make_scene(name: str, *, noise: bool = True, frames: int | None = None, widt
 
 def training_frames(seed: int, n: int, width: int, height: int) -> Iterator[Frame]:
     """``n`` noisy frames with labels and instances from random scenes (never the named layouts, no
-    camouflage), ``TRAINING_FRAMES_PER_SCENE`` views of each, all determined by ``seed``. Arguments are
+    camouflage): ground scenes and, a ``TRAINING_ROOM_SHARE`` of them, indoor rooms;
+    ``TRAINING_FRAMES_PER_SCENE`` views of each, all determined by ``seed``. Arguments are
     checked at the call; frames are rendered as the iterator is consumed."""
     seed = _check_int("seed", seed, 0)
     n = _check_int("n", n, 0)
@@ -85,7 +90,8 @@ def _training_frames(seed: int, n: int, intr: Intrinsics) -> Iterator[Frame]:
     k = 0
     while produced < n:
         scene_seed = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-        layout = random_scene(scene_seed)
+        rooms = np.random.default_rng([seed, k, 0x4004]).uniform() < TRAINING_ROOM_SHARE
+        layout = (random_room if rooms else random_scene)(scene_seed)
         scene = SyntheticScene(layout.name, layout.objects, lighting=layout.lighting)
         for i, pose in enumerate(layout.trajectory(TRAINING_FRAMES_PER_SCENE, scene_seed)):
             if produced == n:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,8 @@ from scenes import training_frames
 CACHE = Path(os.environ.get("TOUCHMAP_SEG_CACHE", "/tmp/touchmap_seg"))
 """Where rendered frames are cached (outside the repository)."""
 WIDTH, HEIGHT = 320, 240
+GENERATOR = 2
+"""Version of ``scenes.training_frames`` in the cache's file names (2: indoor rooms joined the ground scenes)."""
 
 
 @dataclass(frozen=True)
@@ -29,9 +32,15 @@ class FrameArrays:
     instances: np.ndarray
 
 
-def load_frames(seed: int, n: int, width: int = WIDTH, height: int = HEIGHT, cache: Path = CACHE) -> FrameArrays:
-    """``n`` training frames for ``seed``, rendered once and then read from ``cache``."""
-    path = cache / f"frames_seed{seed}_n{n}_{width}x{height}.npz"
+def load_frames(seeds: int | Sequence[int], n: int, width: int = WIDTH, height: int = HEIGHT,
+                cache: Path = CACHE) -> FrameArrays:
+    """``n`` training frames for each seed of ``seeds``, rendered once per seed and then read from ``cache``."""
+    parts = [_seed_frames(seed, n, width, height, cache) for seed in ([seeds] if isinstance(seeds, int) else seeds)]
+    return FrameArrays(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("color", "labels", "instances")))
+
+
+def _seed_frames(seed: int, n: int, width: int, height: int, cache: Path) -> FrameArrays:
+    path = cache / f"frames_v{GENERATOR}_seed{seed}_n{n}_{width}x{height}.npz"
     if not path.is_file():
         t0 = time.monotonic()
         frames = list(training_frames(seed, n, width, height))

@@ -93,9 +93,9 @@ def main(argv: list[str] | None = None) -> None:
     frames = load_frames(args.seed, args.frames)
     imgs, inst = prepare(frames.color, frames.instances, SIZE)
     print(f"{len(imgs)} frames, up to {inst.max()} instances a frame", flush=True)
-    model, steps_done = train(imgs, inst, args.steps, args.minutes, args.batch, args.lr, args.seed, args.init)
+    model, steps_done = train(imgs, inst, args.steps, args.minutes, args.batch, args.lr, args.seed[0], args.init)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": model.state_dict(), "size": SIZE, "frames": len(imgs), "seed": args.seed,
+    torch.save({"state_dict": model.state_dict(), "size": SIZE, "frames": len(imgs), "seeds": args.seed,
                 "steps": steps_done}, args.out)
     print(f"wrote {args.out}")
 

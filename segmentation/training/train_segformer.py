@@ -102,10 +102,10 @@ def main(argv: list[str] | None = None) -> None:
     frames = load_frames(args.seed, args.frames)
     names = default_library().names
     model, steps = train(frames.color, frames.labels, names, args.steps, args.minutes, args.batch, args.crop,
-                         args.lr, args.seed, args.init)
+                         args.lr, args.seed[0], args.init)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"state_dict": model.state_dict(), "class_names": names, "frames": len(frames.color),
-                "seed": args.seed, "steps": steps}, args.out)
+                "seeds": args.seed, "steps": steps}, args.out)
     print(f"wrote {args.out}")
 
 
