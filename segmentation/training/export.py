@@ -14,53 +14,17 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-import onnx
-import onnxruntime as ort
 import torch
-from torch import nn
 from transformers import SegformerForSemanticSegmentation
 
 from segmentation.onnx_model import CLASS_NAMES_KEY
 from segmentation.segformer import INPUT_NAME, OUTPUT_NAME
 from segmentation.training.mask_model import MaskNet
+from segmentation.training.onnx_export import Logits, to_onnx
 from segmentation.training.train_segformer import segformer_config
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-OPSET = 17
 SEGFORMER_HW = (240, 320)
-
-
-class Logits(nn.Module):
-    """A SegFormer with the export signature: ``pixel_values`` in, ``logits`` out."""
-
-    def __init__(self, model: SegformerForSemanticSegmentation) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, pixel_values: torch.Tensor) -> torch.Tensor:
-        return self.model(pixel_values=pixel_values).logits
-
-
-def to_onnx(module: nn.Module, example: torch.Tensor, path: Path, input_name: str, output_names: list[str],
-            metadata: dict[str, str]) -> float:
-    """Export ``module`` for ``example``-shaped input, store ``metadata``, and return the largest difference
-    between onnxruntime's and PyTorch's outputs on random input."""
-    module.eval()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.onnx.export(module, (example,), str(path), input_names=[input_name], output_names=output_names,
-                      opset_version=OPSET, dynamo=False)
-    model = onnx.load(str(path))
-    for key, value in metadata.items():
-        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-    x = torch.rand_like(example)
-    with torch.no_grad():
-        ref = module(x)
-    ref = ref if isinstance(ref, tuple) else (ref,)
-    got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {input_name: x.numpy()})
-    return max(float(np.abs(g - r.numpy()).max()) for g, r in zip(got, ref))
 
 
 def export_masks(checkpoint: Path, out: Path) -> float:
