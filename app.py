@@ -85,13 +85,15 @@ def _segmenter(a: argparse.Namespace, library):
     """The --segmenter choice as ``map_sequence`` takes it: a name, or a Segmenter of the user's models."""
     if bool(a.fastsam) != bool(a.segformer):
         raise InputError("--fastsam and --segformer go together (both ONNX model files)")
+    if (a.label_map or a.class_nms) and not a.fastsam:
+        raise InputError("--label-map and --class-nms are options of your own models (--fastsam, --segformer)")
     if a.fastsam and a.segmenter != "onnx":
         raise InputError("--fastsam and --segformer are models for --segmenter onnx")
     if not a.fastsam:
         return a.segmenter
     from segmentation import Segmenter
 
-    return Segmenter(a.fastsam, a.segformer, library=library, threads=a.threads)
+    return Segmenter(a.fastsam, a.segformer, a.label_map, library, threads=a.threads, class_nms=a.class_nms)
 
 
 # -------------------------------------------------------------------------------------------- commands
@@ -356,10 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--library", help="material library JSON (default: the shipped one)")
     p.add_argument("--device", default="CPU:0", help="Open3D device, e.g. CPU:0 or CUDA:0 (default CPU:0)")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime threads per model")
-    p.add_argument("--fastsam", metavar="ONNX", help="a FastSAM / YOLOv8-seg ONNX export (with --segformer; "
-                                                     "default: the bundled models)")
-    p.add_argument("--segformer", metavar="ONNX", help="a SegFormer ONNX export whose class names map to the "
-                                                       "library (see README: segmentation)")
+    p.add_argument("--fastsam", metavar="ONNX", help="FastSAM / YOLOv8-seg ONNX (with --segformer; default: bundled)")
+    p.add_argument("--segformer", metavar="ONNX", help="SegFormer ONNX export (classes: its names or --label-map)")
+    p.add_argument("--label-map", metavar="dms|FILE", help="--segformer's classes (default: its stored names): "
+                   "dms (the 57 DMS labels) or a JSON list of a name per class (README: segmentation)")
+    p.add_argument("--class-nms", action="store_true", help="NMS within each class of a multi-class --fastsam model")
     p.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="N",
                    help=f"write a checkpoint into --out every N frames (0: never; default {CHECKPOINT_EVERY})")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")

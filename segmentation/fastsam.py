@@ -1,9 +1,12 @@
-"""Class-agnostic instance masks from a model with the YOLOv8-seg ONNX layout (FastSAM exports to it).
+"""Instance masks from a model with the YOLOv8-seg ONNX layout (FastSAM exports to it).
 
 Layout: one input [1, 3, S, S], RGB in 0..1, the image letterboxed into the square (aspect kept, centred, grey
 114 padding); two outputs, [1, 4 + nc + 32, A] - for each of A anchors a box (cx, cy, w, h in input pixels), nc
 class scores in 0..1 and 32 mask coefficients - and [1, 32, S/4, S/4] mask prototypes. An instance's mask is
-sigmoid(coefficients . prototypes) cropped to its box. The decoding here is written from that description alone.
+sigmoid(coefficients . prototypes) cropped to its box; an instance whose mask has no pixel is dropped. NMS is
+class-agnostic by default (FastSAM has one class); ``class_nms`` suppresses overlaps only between anchors of the
+same best class, as a multi-class YOLOv8-seg model needs. The decoding here is written from that description
+alone.
 """
 from __future__ import annotations
 
@@ -99,12 +102,17 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
 
 
-def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, classes: np.ndarray | None = None
+        ) -> np.ndarray:
     """Greedy non-maximum suppression: indices of the kept boxes, highest score first. A box is dropped when
-    its IoU with a kept, higher-scored box exceeds ``iou_threshold``. The pairwise IoUs are computed at once;
-    the greedy pass then walks the kept boxes only."""
+    its IoU with a kept, higher-scored box exceeds ``iou_threshold`` (and, given ``classes`` (N,), only when the
+    two have the same class). The pairwise IoUs are computed at once; the greedy pass then walks the kept boxes
+    only."""
     order = np.argsort(-scores, kind="stable")
-    over = np.triu(box_iou(boxes[order], boxes[order]) > iou_threshold, k=1)
+    over = box_iou(boxes[order], boxes[order]) > iou_threshold
+    if classes is not None:
+        over &= classes[order][:, None] == classes[order][None, :]
+    over = np.triu(over, k=1)
     keep = np.ones(len(order), dtype=bool)
     for i in range(len(order)):
         if keep[i]:
@@ -112,16 +120,19 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarr
     return order[keep]
 
 
-def decode(pred: np.ndarray, conf: float, iou: float, max_det: int, max_candidates: int = 1000) -> Detections:
-    """Threshold and NMS one image's (4 + nc + 32, A) prediction. Classes are ignored (class-agnostic NMS on
-    the best class score), as FastSAM has one; at most ``max_candidates`` top-scored anchors enter NMS."""
+def decode(pred: np.ndarray, conf: float, iou: float, max_det: int, max_candidates: int = 1000,
+           class_nms: bool = False) -> Detections:
+    """Threshold and NMS one image's (4 + nc + 32, A) prediction on each anchor's best class score; NMS is
+    class-agnostic (FastSAM has one class) unless ``class_nms``, where it compares anchors of the same best
+    class only. At most ``max_candidates`` top-scored anchors enter NMS."""
     nc = pred.shape[0] - 4 - N_COEFFS
     scores = pred[4:4 + nc].max(axis=0)
     cand = np.flatnonzero(scores > conf)
     if len(cand) > max_candidates:
         cand = cand[np.argpartition(-scores[cand], max_candidates)[:max_candidates]]
     boxes = cxcywh_to_xyxy(pred[:4, cand].T)
-    keep = nms(boxes, scores[cand], iou)[:max_det]
+    classes = pred[4:4 + nc, cand].argmax(axis=0) if class_nms and nc > 1 else None
+    keep = nms(boxes, scores[cand], iou, classes)[:max_det]
     sel = cand[keep]
     return Detections(boxes[keep].astype(np.float32), scores[sel].astype(np.float32),
                       np.ascontiguousarray(pred[4 + nc:, sel].T, dtype=np.float32))
@@ -135,15 +146,17 @@ def box_slices(boxes: np.ndarray, height: int, width: int) -> list[tuple[slice, 
 
 
 def instance_masks(coeffs: np.ndarray, protos: np.ndarray, boxes_img: np.ndarray, lb: Letterbox,
-                   height: int, width: int, threshold: float = 0.5) -> np.ndarray:
+                   height: int, width: int, threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """(N, height, width) bool masks: sigmoid(coeffs @ protos) > threshold inside each image-space box
-    ``boxes_img`` (N, 4) xyxy, False outside. The prototype logits are sampled bilinearly at each image pixel's
-    place in the letterboxed input, which removes the padding and resizes in one step, and only inside the
-    box; the sigmoid is applied by comparing logits with logit(threshold)."""
+    ``boxes_img`` (N, 4) xyxy, False outside; and (N,) bool, whether each mask has a pixel. The prototype logits
+    are sampled bilinearly at each image pixel's place in the letterboxed input, which removes the padding and
+    resizes in one step, and only inside the box; the sigmoid is applied by comparing logits with
+    logit(threshold)."""
     n = len(coeffs)
     masks = np.zeros((n, height, width), dtype=bool)
+    filled = np.zeros(n, dtype=bool)
     if n == 0:
-        return masks
+        return masks, filled
     c, mh, mw = protos.shape
     logits = (coeffs @ protos.reshape(c, -1)).reshape(n, mh, mw)
     cut = np.float32(np.log(threshold / (1 - threshold)))
@@ -155,32 +168,38 @@ def instance_masks(coeffs: np.ndarray, protos: np.ndarray, boxes_img: np.ndarray
                          [0.0, lb.sy * fy, (lb.top + (rows.start + 0.5) * lb.sy) * fy - 0.5]])
         crop = cv2.warpAffine(logits[i], warp, (cols.stop - cols.start, rows.stop - rows.start),
                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-        masks[i, rows, cols] = crop > cut
-    return masks
+        masks[i, rows, cols] = inside = crop > cut
+        filled[i] = inside.any()
+    return masks, filled
 
 
 def postprocess(pred: np.ndarray, protos: np.ndarray, lb: Letterbox, height: int, width: int, conf: float,
-                iou: float, max_det: int) -> Instances:
-    """One image's raw outputs, (4 + nc + 32, A) and (32, S/4, S/4), to instances in image coordinates."""
-    det = decode(pred, conf, iou, max_det)
+                iou: float, max_det: int, class_nms: bool = False) -> Instances:
+    """One image's raw outputs, (4 + nc + 32, A) and (32, S/4, S/4), to instances in image coordinates; those
+    whose mask is empty (no pixel above the threshold inside the box, or a box outside the image) are left out."""
+    det = decode(pred, conf, iou, max_det, class_nms=class_nms)
     boxes = lb.to_image(det.boxes)
     boxes = np.clip(boxes, 0, np.array([width, height, width, height], dtype=np.float32))
-    return Instances(boxes, det.scores, instance_masks(det.coeffs, protos, boxes, lb, height, width))
+    masks, filled = instance_masks(det.coeffs, protos, boxes, lb, height, width)
+    if filled.all():
+        return Instances(boxes, det.scores, masks)
+    return Instances(boxes[filled], det.scores[filled], masks[filled])
 
 
 class FastSAM:
     """A YOLOv8-seg-layout ONNX model (FastSAM-s/x exports, or the bundled mask model) on onnxruntime.
 
     ``conf`` is the score threshold, ``iou`` the NMS overlap threshold, ``max_det`` the most instances kept;
-    ``size`` is the input size used only when the model's input size is dynamic."""
+    ``size`` is the input size used only when the model's input size is dynamic; ``class_nms`` makes NMS
+    compare boxes of the same class only (for a multi-class YOLOv8-seg export; FastSAM has one class)."""
 
     def __init__(self, path: str | Path, threads: int | None = None, device: str = "auto", conf: float = 0.4,
-                 iou: float = 0.9, max_det: int = 100, size: int = DEFAULT_SIZE) -> None:
+                 iou: float = 0.9, max_det: int = 100, size: int = DEFAULT_SIZE, class_nms: bool = False) -> None:
         self.path = Path(path)
         self.session = open_session(path, "FastSAM", EXPECTED, threads, device)
         self.size, self._pred_name, self._proto_name = self._check_layout(size)
         self.input_name = self.session.get_inputs()[0].name
-        self.conf, self.iou, self.max_det = conf, iou, max_det
+        self.conf, self.iou, self.max_det, self.class_nms = conf, iou, max_det, class_nms
 
     def _fail(self, problem: str) -> InputError:
         return InputError(f"{self.path}: not a FastSAM (YOLOv8-seg layout) model: {problem}; expected {EXPECTED}")
@@ -212,4 +231,5 @@ class FastSAM:
         if pred.ndim != 3 or pred.shape[1] < 4 + 1 + N_COEFFS or protos.shape[1:] != (
                 N_COEFFS, self.size // PROTO_STRIDE, self.size // PROTO_STRIDE):
             raise self._fail(f"it returned shapes {pred.shape} and {protos.shape}")
-        return postprocess(pred[0], protos[0], lb, rgb.shape[0], rgb.shape[1], self.conf, self.iou, self.max_det)
+        return postprocess(pred[0], protos[0], lb, rgb.shape[0], rgb.shape[1], self.conf, self.iou, self.max_det,
+                           self.class_nms)

@@ -1,14 +1,25 @@
-"""Label maps: many-to-one maps from a segmentation model's classes to the material library."""
+"""Label maps: many-to-one maps from a segmentation model's classes to the material library.
+
+A class name resolves to a material through the library's own names and aliases first (so a library of your
+own can claim any name, DMS ones included), then, for a DMS class name or shortname, through the DMS table
+(``segmentation.dms.DMS_MATERIALS``) where the library has the table's material. A class with no material is
+dropped. ``label_map_from`` reads the ``--label-map`` argument: ``dms`` or a JSON file (``LABEL_MAP_FORMAT``).
+"""
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
-from segmentation.dms import DMS_SHORTNAMES, dms_shortname
+from segmentation.dms import DMS_SHORTNAMES, dms_material, dms_shortname
+
+LABEL_MAP_FORMAT = ("a JSON list with one entry per model output class, in output order: a library material "
+                    "name or alias, a DMS class name or shortname, or null for a class with no material")
 
 
 @dataclass(frozen=True)
@@ -31,11 +42,22 @@ class LabelMap:
             raise InputError(f"label map: targets must be -1 or library indices below {self.k}")
 
     @classmethod
-    def from_names(cls, class_names: Sequence[str], library: MaterialLibrary) -> LabelMap:
-        """Map each class name (a library name or alias, or a DMS class name or shortname) to its material."""
+    def from_names(cls, class_names: Sequence[str | None], library: MaterialLibrary, strict: bool = False,
+                   origin: str = "label map") -> LabelMap:
+        """Map each class name (a library name or alias, or a DMS class name or shortname; None: no material)
+        to its material (see the module docstring). Names that are none of these are dropped, or with
+        ``strict`` (names a user wrote) an ``InputError`` that lists them and says what to write, naming
+        ``origin``."""
         aliases = library.alias_map()
-        targets = tuple(aliases.get(dms_shortname(n).lower(), -1) for n in class_names)
-        return cls(targets, library.k, tuple(class_names))
+        found = [None if n is None else material_index(n, library, aliases) for n in class_names]
+        unknown = [f"{i}: {n!r}" for i, (n, t) in enumerate(zip(class_names, found)) if n is not None and t is None]
+        if strict and unknown:
+            raise InputError(f"{origin}: class {', '.join(unknown[:8])}{', ...' if len(unknown) > 8 else ''} "
+                             f"{'is' if len(unknown) == 1 else 'are'} neither a material or alias of the library "
+                             f"({', '.join(library.names)}) nor a DMS class; write one of those, or null for a "
+                             f"class with no material")
+        targets = tuple(-1 if t is None else t for t in found)
+        return cls(targets, library.k, tuple("" if n is None else n for n in class_names))
 
     @property
     def n_classes(self) -> int:
@@ -66,7 +88,44 @@ class LabelMap:
         return np.where(total > 1e-6, out / np.maximum(total, 1e-6), np.float32(1 / self.k)).astype(np.float32)
 
 
+def material_index(name: str, library: MaterialLibrary, aliases: dict[str, int] | None = None) -> int | None:
+    """The library index a class name resolves to: a library name or alias (also the DMS shortname of a DMS
+    name), else the DMS table's material if the library has it; -1 for a DMS class with no material in the
+    library; None for a name that is neither a library name nor a DMS class."""
+    aliases = library.alias_map() if aliases is None else aliases
+    for key in (name.lower(), dms_shortname(name).lower()):
+        if key in aliases:
+            return aliases[key]
+    is_dms, material = dms_material(name)
+    if not is_dms:
+        return None
+    return aliases.get(material, -1) if material is not None else -1
+
+
 def dms_label_map(library: MaterialLibrary | None = None) -> LabelMap:
-    """Map the 57 DMS label values onto ``library`` (the default one if None) through its aliases; classes with
-    no library material (sky, skin, food, ...) are dropped."""
+    """Map the 57 DMS label values onto ``library`` (the default one if None) by their shortnames: the library's
+    names and aliases, then the DMS table (``segmentation.dms.DMS_MATERIALS``); classes with no library material
+    (sky, glass, paper, ...) are dropped."""
     return LabelMap.from_names(DMS_SHORTNAMES, library or default_library())
+
+
+def label_map_from(spec: str | Path, library: MaterialLibrary) -> LabelMap:
+    """The label map that ``--label-map`` names: ``dms`` (a model whose outputs are the 57 DMS label values, in
+    order) or a JSON file, ``LABEL_MAP_FORMAT``. A fault of the file is an ``InputError`` that says what to fix."""
+    if str(spec).lower() == "dms":
+        return dms_label_map(library)
+    p = Path(spec)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{p}: label map file not found (a label map is 'dms' or {LABEL_MAP_FORMAT})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{p}: cannot read the label map file ({e.__class__.__name__})") from None
+    try:
+        names = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"{p}: not valid JSON (line {e.lineno}: {e.msg}); a label map is {LABEL_MAP_FORMAT}") \
+            from None
+    if not isinstance(names, list) or not names or not all(n is None or isinstance(n, str) for n in names):
+        raise InputError(f"{p}: a label map is {LABEL_MAP_FORMAT}")
+    return LabelMap.from_names(names, library, strict=True, origin=str(p))

@@ -12,7 +12,7 @@ import numpy as np
 from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
 from segmentation.fastsam import DEFAULT_SIZE, FastSAM, Instances
-from segmentation.labels import LabelMap
+from segmentation.labels import LabelMap, label_map_from
 from segmentation.regions import average_in_regions, mask_regions
 from segmentation.segformer import SegFormer
 
@@ -52,35 +52,43 @@ def check_image(rgb: object) -> np.ndarray:
 class Segmenter:
     """Material probabilities for RGB images from a FastSAM-layout mask model and a SegFormer-layout classifier.
 
-    ``label_map`` maps the SegFormer's classes to ``library`` materials (the default library if None): a
-    ``LabelMap``, a list of class names (library names or aliases, DMS names or shortnames; see
-    ``segmentation.labels.dms_label_map`` for DMS models), or None to use the class names stored in the model.
+    ``label_map`` maps the SegFormer's classes to ``library`` materials (the default library if None): None to
+    use the class names stored in the model; "dms" for a model whose outputs are the 57 DMS label values unnamed;
+    a path to a JSON label map file (``segmentation.labels.LABEL_MAP_FORMAT``); a list of class names in output
+    order (library names or aliases, DMS names or shortnames, None for no material); or a ``LabelMap``.
     ``threads`` is onnxruntime's intra-op thread count per model; ``device`` is "auto" (CUDA when present),
     "cpu" or "cuda". ``conf``, ``iou`` and ``max_det`` are the mask model's score threshold, NMS threshold and
-    instance limit; ``mask_size`` its input size if that is dynamic."""
+    instance limit; ``mask_size`` its input size if that is dynamic; ``class_nms`` suppresses overlaps only
+    within a class (for a multi-class YOLOv8-seg model; FastSAM has one class)."""
 
     def __init__(self, fastsam: str | Path, segformer: str | Path,
-                 label_map: LabelMap | Sequence[str] | None = None, library: MaterialLibrary | None = None, *,
-                 threads: int | None = None, device: str = "auto", conf: float = 0.4, iou: float = 0.9,
-                 max_det: int = 100, mask_size: int = DEFAULT_SIZE) -> None:
+                 label_map: LabelMap | Sequence[str | None] | str | Path | None = None,
+                 library: MaterialLibrary | None = None, *, threads: int | None = None, device: str = "auto",
+                 conf: float = 0.4, iou: float = 0.9, max_det: int = 100, mask_size: int = DEFAULT_SIZE,
+                 class_nms: bool = False) -> None:
         self.library = library or default_library()
-        self.masks = FastSAM(fastsam, threads, device, conf, iou, max_det, mask_size)
+        self.masks = FastSAM(fastsam, threads, device, conf, iou, max_det, mask_size, class_nms)
         self.classes = SegFormer(segformer, threads, device)
         self.label_map = self._label_map(label_map)
 
-    def _label_map(self, label_map: LabelMap | Sequence[str] | None) -> LabelMap:
+    def _label_map(self, label_map: LabelMap | Sequence[str | None] | str | Path | None) -> LabelMap:
+        given = "the model's class names" if label_map is None else "the label map"
         if label_map is None:
             if self.classes.class_names is None:
-                raise InputError(f"{self.classes.path}: the model stores no class names; pass label_map "
-                                 f"(e.g. segmentation.labels.dms_label_map() for a DMS model)")
-            label_map = self.classes.class_names
-        if not isinstance(label_map, LabelMap):
-            label_map = LabelMap.from_names(list(label_map), self.library)
+                raise InputError(f"{self.classes.path}: the model stores no class names; pass a label map "
+                                 f"(label_map= or --label-map: 'dms' for a model whose outputs are the 57 DMS "
+                                 f"label values, or a JSON file listing a name per class)")
+            label_map = LabelMap.from_names(self.classes.class_names, self.library)
+        elif isinstance(label_map, (str, Path)):
+            given = f"the label map {'dms' if str(label_map).lower() == 'dms' else label_map}"
+            label_map = label_map_from(label_map, self.library)
+        elif not isinstance(label_map, LabelMap):
+            label_map = LabelMap.from_names(list(label_map), self.library, strict=True)
         if label_map.k != self.library.k:
             raise InputError(f"label map is for {label_map.k} materials, the library has {self.library.k}")
         if self.classes.n_classes not in (None, label_map.n_classes):
-            raise InputError(f"{self.classes.path}: the model has {self.classes.n_classes} classes, "
-                             f"the label map {label_map.n_classes}")
+            raise InputError(f"{self.classes.path}: the model has {self.classes.n_classes} classes but "
+                             f"{given} lists {label_map.n_classes}; give one entry per model output class, in order")
         return label_map
 
     @classmethod
