@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -204,3 +205,10 @@ def test_process_label_map_errors(cone_small: Path, tmp_path: Path, capsys: pyte
     assert not (tmp_path / "a").exists()
     assert app.main(["process", str(cone_small), "--out", str(tmp_path / "b"), "--label-map", "dms"]) == 2
     assert "--label-map and --class-nms are options of your own models" in capsys.readouterr().err
+
+
+def test_readme_dms_table_is_the_code_table() -> None:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    rows = re.findall(r"^\| (\d+) \| [^|]+ \| `(\w+)` \| (?:`(\w+)`|—) \| ([^|]+) \|$", readme, flags=re.M)
+    assert [(int(v), s, m or None, r.strip()) for v, s, m, r in rows] == [
+        (v, s, m, r) for v, (s, (m, r)) in enumerate(DMS_MATERIALS.items())]
