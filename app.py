@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.recording import output_folder as _out_folder
 from fusion.settings import MapSettings
 from inference.errors import InputError
 
@@ -55,93 +56,32 @@ class Progress:
                   file=sys.stderr, flush=True)
 
 
-BAG_OPTIONS = {"color_topic": "colour image topic", "depth_topic": "depth image topic", "world_frame": "TF world "
-               "frame", "pose_topic": "pose topic (/tf, Odometry or PoseStamped)", "camera_frame": "camera's TF frame"}
+def _options(a: argparse.Namespace):
+    """The mapping options of a process or batch command line."""
+    from dataclasses import fields
 
+    from fusion.recording import RecordingOptions
 
-def _read_sequence(folder: str, fmt: str = "auto", intrinsics: str | None = None, depth_scale: float | None = None,
-                   **bag_options: str | None):
-    from scenes import read_any, read_report
-
-    seq, detected = read_any(folder, fmt, intrinsics, depth_scale, **bag_options)
-    if len(seq.frames) == 0:
-        raise InputError(f"{folder}: the sequence has no frames")
-    return seq, detected, read_report(seq)
-
-
-def _out_folder(path: str) -> Path:
-    """An output folder path; its parent folders are created (the folder itself only when writing)."""
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: exists and is not a folder")
-    for parent in out.parents:
-        if parent.exists() and not parent.is_dir():
-            raise InputError(f"{parent}: exists and is not a folder")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return out
-
-
-def _segmenter(a: argparse.Namespace, library):
-    """The --segmenter choice as ``map_sequence`` takes it: a name, or a Segmenter of the user's models."""
-    if bool(a.fastsam) != bool(a.segformer):
-        raise InputError("--fastsam and --segformer go together (both ONNX model files)")
-    if a.fastsam and a.segmenter != "onnx":
-        raise InputError("--fastsam and --segformer are models for --segmenter onnx")
-    if not a.fastsam:
-        return a.segmenter
-    from segmentation import Segmenter
-
-    return Segmenter(a.fastsam, a.segformer, library=library, threads=a.threads)
+    return RecordingOptions(render=not a.no_render, **{f.name: getattr(a, f.name) for f in fields(RecordingOptions)
+                                                        if f.name != "render" and hasattr(a, f.name)})
 
 
 # -------------------------------------------------------------------------------------------- commands
 
 def cmd_process(a: argparse.Namespace) -> int:
-    from fusion.checkpoint import clear_checkpoint, resume_frame
-    from fusion.outputs import write_outputs
-    from fusion.pipeline import describe_source, map_sequence
-    from inference.library import default_library, load_library
-    from scenes import has_poses
-    from scenes.formats.files import read_json
-    from scenes.formats.probes import parse_probes
+    from fusion.recording import map_recording
 
-    library = load_library(a.library) if a.library else default_library()
-    seq, fmt, report = _read_sequence(a.seq, a.format, a.intrinsics, a.depth_scale,
-                                      **{k: getattr(a, k) for k in BAG_OPTIONS})
-    intr = seq.intrinsics
-    probes = parse_probes(read_json(Path(a.probes)), a.probes, len(seq.frames), intr.width, intr.height) \
-        if a.probes else []
-    out = _out_folder(a.out)
-    segmenter = _segmenter(a, library)
-    print(f"{a.seq}: {fmt} sequence, {len(seq.frames)} frames {intr.width}x{intr.height}"
-          + ("" if has_poses(seq) else ", no poses: tracking the camera frame to model"))
-    for note in report.notes:
-        print(f"  note: {note}")
-    if a.resume:
-        print(f"resuming at frame {resume_frame(out)} from {out / 'checkpoint.json'}")
-    source = describe_source(a.seq, fmt, seq)
-    created = not out.exists()
-    try:
-        run = map_sequence(seq, segmenter=segmenter, library=library, preset=a.preset, device=a.device,
-                           voxel_size=a.voxel_size, depth_max=a.depth_max, threads=a.threads,
-                           progress=Progress("fusing", always=a.progress), checkpoint=out,
-                           checkpoint_every=a.checkpoint_every, resume=a.resume, source=source)
-        for spec in probes:
-            run.probe(spec)
-        out.mkdir(exist_ok=True)
-        for w in run.warnings:
-            print(f"warning: {w}", file=sys.stderr)
-    except InputError:
-        if created and out.exists():
-            shutil.rmtree(out)
-        raise
-    summary = write_outputs(run, out, render=not a.no_render)
-    clear_checkpoint(out)
-    acc = summary["label_accuracy"]
-    print(f"used {summary['frames']['used']}/{summary['frames']['total']} frames "
-          f"({len(summary['frames']['skipped'])} skipped), {summary['vertices']['total']} vertices"
-          + (f", label accuracy {acc:.1%}" if acc is not None else "") + f"; wrote {out}/")
+    map_recording(a.seq, a.out, _options(a), resume=a.resume, progress=Progress("fusing", always=a.progress))
     return 0
+
+
+def cmd_batch(a: argparse.Namespace) -> int:
+    from fusion.batch import run_batch
+    from fusion.collection import find_recordings
+
+    res = run_batch(find_recordings(a.seqs), a.out, _options(a), address=None if a.ray == "off" else a.ray,
+                    workers=a.workers, cpus=a.cpus_per_map, memory_gb=a.memory_per_map, redo=a.redo)
+    return 1 if res["counts"]["failed"] else 0
 
 
 def _cli_probe(a: argparse.Namespace, n_frames: int = 1 << 30, width: int = 1 << 30,
@@ -170,13 +110,14 @@ def cmd_probe(a: argparse.Namespace) -> int:
     from fusion import load_map, save_map
     from fusion.pipeline import probe_report
     from fusion.probe import apply_probe
+    from fusion.recording import read_recording
 
     if a.pixel is not None and (a.frame is None or a.seq is None):
         raise InputError("--pixel needs --frame I and --seq SEQ (the camera pose and intrinsics of that frame)")
     smap = load_map(a.map)
     pose = intrinsics = None
     if a.pixel is not None:
-        seq, _, _ = _read_sequence(a.seq)
+        seq, _, _ = read_recording(a.seq)
         probe = _cli_probe(a, len(seq.frames), seq.intrinsics.width, seq.intrinsics.height)
         pose, intrinsics = seq.poses[a.frame], seq.intrinsics
         if not np.isfinite(pose).all():
@@ -302,7 +243,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from fusion.batch import CPUS_PER_MAP, MEMORY_PER_MAP_GB
     from fusion.demo import DEMO_SCENES
+    from fusion.recording import BAG_OPTIONS
     from fusion.pipeline import CHECKPOINT_EVERY, SEGMENTERS
     from inference.presets import PRESETS
     from scenes.formats.detect import FORMATS
@@ -312,8 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    def add(name: str, help_: str, func) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_, description=help_)
+    def add(name: str, help_: str, func, *parents: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_, parents=list(parents))
         p.set_defaults(func=func)
         return p
 
@@ -331,40 +274,61 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="onnxruntime threads per model (default: all cores)")
     progress_flag(p)
 
+    maps = argparse.ArgumentParser(add_help=False)  # how a recording is read and mapped: process and batch
+    maps.add_argument("--format", default="auto", choices=["auto", *FORMATS], help="sequence layout (default: detect)")
+    for key, what in BAG_OPTIONS.items():
+        maps.add_argument(f"--{key.replace('_', '-')}", help=f"ROS bags: the {what} (default: detected)")
+    maps.add_argument("--depth-scale", type=_positive(float), help="depth units per metre, replacing the layout's "
+                      "(TUM 5000; a RealSense recording in TUM layout stores millimetres: 1000)")
+    maps.add_argument("--segmenter", default="onnx", choices=SEGMENTERS,
+                      help="class evidence: the bundled ONNX pipeline, the sequence's labels/ images, or none "
+                           "(default onnx)")
+    maps.add_argument("--voxel-size", type=_positive(float), default=DEFAULTS.voxel_size,
+                      help=f"voxel edge in metres (default {DEFAULTS.voxel_size:g})")
+    maps.add_argument("--depth-max", type=_positive(float), default=DEFAULTS.depth_max,
+                      help=f"ignore depth beyond this, in metres (default {DEFAULTS.depth_max:g})")
+    maps.add_argument("--intrinsics", help="camera intrinsics JSON (width, height, fx, fy, cx, cy) for TUM, "
+                                           "Redwood or ScanNet folders")
+    maps.add_argument("--preset", default="default", choices=sorted(PRESETS),
+                      help="inference settings: the calibrated default or the seed paper's (default: default)")
+    maps.add_argument("--library", help="material library JSON (default: the shipped one)")
+    maps.add_argument("--device", default="CPU:0", help="Open3D device, e.g. CPU:0 or CUDA:0 (default CPU:0)")
+    maps.add_argument("--threads", type=int, default=None, help="onnxruntime threads per model")
+    maps.add_argument("--fastsam", metavar="ONNX", help="a FastSAM / YOLOv8-seg ONNX export (with --segformer; "
+                                                        "default: the bundled models)")
+    maps.add_argument("--segformer", metavar="ONNX", help="a SegFormer ONNX export whose class names map to the "
+                                                          "library (see README: segmentation)")
+    maps.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="N",
+                      help=f"write a checkpoint into the map's folder every N frames (0: never; default "
+                           f"{CHECKPOINT_EVERY})")
+    maps.add_argument("--no-render", action="store_true", help="skip render.png")
+
     p = add("process", "map an RGB-D sequence folder: writes mesh.ply, mesh_friction.ply, map.npz, "
-                       "summary.json and render.png to --out", cmd_process)
+                       "summary.json and render.png to --out", cmd_process, maps)
     p.add_argument("seq", help="sequence folder (canonical, TUM RGB-D, Redwood, ScanNet or 7-Scenes layout) or a "
                                "ROS bag (a ROS 1 .bag file, a ROS 2 bag folder)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--format", default="auto", choices=["auto", *FORMATS], help="sequence layout (default: detect)")
-    for key, what in BAG_OPTIONS.items():
-        p.add_argument(f"--{key.replace('_', '-')}", help=f"ROS bags: the {what} (default: detected)")
-    p.add_argument("--depth-scale", type=_positive(float), help="depth units per metre, replacing the layout's "
-                   "(TUM 5000; a RealSense recording in TUM layout stores millimetres: 1000)")
-    p.add_argument("--segmenter", default="onnx", choices=SEGMENTERS,
-                   help="class evidence: the bundled ONNX pipeline, the sequence's labels/ images, or none "
-                        "(default onnx)")
-    p.add_argument("--voxel-size", type=_positive(float), default=DEFAULTS.voxel_size,
-                   help=f"voxel edge in metres (default {DEFAULTS.voxel_size:g})")
-    p.add_argument("--depth-max", type=_positive(float), default=DEFAULTS.depth_max,
-                   help=f"ignore depth beyond this, in metres (default {DEFAULTS.depth_max:g})")
     p.add_argument("--probes", help="probes.json to apply after fusion (see README: probes)")
-    p.add_argument("--intrinsics", help="camera intrinsics JSON (width, height, fx, fy, cx, cy) for TUM, Redwood "
-                                        "or ScanNet folders")
-    p.add_argument("--preset", default="default", choices=sorted(PRESETS),
-                   help="inference settings: the calibrated default or the seed paper's (default: default)")
-    p.add_argument("--library", help="material library JSON (default: the shipped one)")
-    p.add_argument("--device", default="CPU:0", help="Open3D device, e.g. CPU:0 or CUDA:0 (default CPU:0)")
-    p.add_argument("--threads", type=int, default=None, help="onnxruntime threads per model")
-    p.add_argument("--fastsam", metavar="ONNX", help="a FastSAM / YOLOv8-seg ONNX export (with --segformer; "
-                                                     "default: the bundled models)")
-    p.add_argument("--segformer", metavar="ONNX", help="a SegFormer ONNX export whose class names map to the "
-                                                       "library (see README: segmentation)")
-    p.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="N",
-                   help=f"write a checkpoint into --out every N frames (0: never; default {CHECKPOINT_EVERY})")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    p.add_argument("--no-render", action="store_true", help="skip render.png")
     progress_flag(p)
+
+    p = add("batch", "map many recordings, one map each, as process would, into --out/<name>/, on a Ray cluster "
+                     "(or one after another without Ray); --out/batch.json reports each (README: batch)",
+            cmd_batch, maps)
+    p.add_argument("seqs", nargs="+", metavar="SEQ", help="recording folders or bags, folders of them, or text "
+                                                          "files listing them (one path a line)")
+    p.add_argument("--out", required=True, help="output folder: one folder per recording, batch.json, logs/")
+    p.add_argument("--ray", default="auto", metavar="auto|off|ADDRESS",
+                   help="auto: join the local Ray instance or start one (default; one after another when Ray is "
+                        "not installed); ADDRESS (host:port): join that cluster; off: one after another here")
+    p.add_argument("--workers", type=_positive(int), help="at most this many maps at once (default: what the "
+                                                          "cluster's CPUs and memory hold)")
+    p.add_argument("--cpus-per-map", type=_positive(float), default=CPUS_PER_MAP,
+                   help=f"CPUs each map asks of its node (default {CPUS_PER_MAP:g})")
+    p.add_argument("--memory-per-map", type=_positive(float), default=MEMORY_PER_MAP_GB, metavar="GIB",
+                   help=f"memory each map asks of its node, so a node never runs more maps than it holds "
+                        f"(default {MEMORY_PER_MAP_GB:g} GiB)")
+    p.add_argument("--redo", action="store_true", help="map again the recordings an earlier run finished")
 
     def probe_location(p: argparse.ArgumentParser) -> None:
         g = p.add_mutually_exclusive_group(required=True)
