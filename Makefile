@@ -4,6 +4,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 TRAIN_STAMP := $(VENV)/.installed-train
+CLUSTER_STAMP := $(VENV)/.installed-cluster
 
 .PHONY: setup demo test bench clean
 
@@ -20,7 +21,11 @@ $(TRAIN_STAMP): $(STAMP) requirements-train.txt
 demo: $(STAMP)
 	$(VPY) app.py demo --out out/demo
 
-test: $(STAMP) $(TRAIN_STAMP)
+$(CLUSTER_STAMP): $(STAMP) requirements-cluster.txt
+	@$(VPY) -m pip install -q -r requirements-cluster.txt
+	@touch $(CLUSTER_STAMP)
+
+test: $(STAMP) $(TRAIN_STAMP) $(CLUSTER_STAMP)
 	$(VPY) -m pytest
 
 bench: $(STAMP)
