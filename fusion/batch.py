@@ -41,8 +41,9 @@ LOGS = "logs"
 RETRIES = 3
 """How many times Ray runs a map again after its worker died."""
 CPUS_PER_MAP = 1.0
-MEMORY_PER_MAP_GB = 2.0
-"""Memory a map asks of its node by default (GiB): a 640x480 recording of a room at 1 cm peaks near 1.5 GiB."""
+MEMORY_PER_MAP_GB = 4.0
+"""Memory a map asks of its node by default (GiB): the built-in room (60 frames at 640x480, 1 cm voxels, 1.2 M
+vertices) peaks at 2.8 GiB; coarser or smaller maps need far less, larger spaces more."""
 
 
 def map_one(rec: Recording, out: str, options: RecordingOptions) -> dict:
@@ -142,17 +143,52 @@ def _ray(address: str | None) -> Any:
     return ray
 
 
-def _connect(ray: Any, address: str) -> bool:
-    """Join (or for "auto" start) Ray unless this process already has; whether it was joined here."""
+def _connect(ray: Any, address: str) -> str | None:
+    """Join Ray unless this process already has: ``address``, or for "auto" ``$RAY_ADDRESS``, else the
+    instance ``ray start`` left on this machine if it still answers, else a new local one. Returns the
+    address joined here (None: Ray was already initialised; "local": started here)."""
     if ray.is_initialized():
-        return False
+        return None
+    if address == "auto":
+        address = os.environ.get("RAY_ADDRESS") or _last_started(ray) or "local"
+    if address != "local":
+        _reachable(address)
     try:
-        ray.init(address=None if address == "auto" else address, include_dashboard=False, log_to_driver=False,
-                 logging_level="WARNING")
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise InputError(f"cannot join the Ray cluster at {address} ({e}); start it with `ray start --head` "
                          "or pass --ray auto") from None
-    return True
+    return address
+
+
+def _last_started(ray: Any) -> str | None:
+    """The address of the Ray instance last started on this machine (Ray's record of it), if it answers: a
+    head that was killed leaves its record behind, and Ray would wait minutes for it."""
+    try:
+        from ray._private.utils import read_ray_address
+
+        last = read_ray_address()
+    except (ImportError, OSError):
+        return None
+    if not last:
+        return None
+    try:
+        _reachable(last)
+    except InputError:
+        return None
+    return last
+
+
+def _reachable(address: str) -> None:
+    """Refuse at once an address where nothing listens (Ray itself would retry for minutes)."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not port.isdigit():
+        raise InputError(f"--ray {address}: expected auto, off or HOST:PORT of a running Ray head")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=5).close()
+    except OSError as e:
+        raise InputError(f"--ray {address}: no Ray head answers there ({e.strerror or e}); start one with "
+                         f"`ray start --head --port {port}` on that machine, or pass --ray auto") from None
 
 
 def _check_fits(ray: Any, cpus: float, memory: float) -> list[dict]:
@@ -180,9 +216,53 @@ def _on_ray(ray: Any, recordings: list[Recording], out: str, options: RecordingO
         name = running.pop(ready[0])
         try:
             yield name, ray.get(ready[0])
+        except ray.exceptions.RayTaskError as e:
+            yield name, {"status": "failed", "error": f"the task failed: {e.cause!r}"}
         except ray.exceptions.RayError as e:
             yield name, {"status": "failed", "error": f"the worker mapping it died {RETRIES + 1} times "
                          f"({type(e).__name__}; out of memory? raise --memory-per-map)"}
+
+
+def _engine(address: str | None, workers: int | None, cpus: float, memory: float) -> tuple[Any, bool, dict]:
+    """(the ray module or None, whether Ray was joined here, batch.json's engine entry)."""
+    ray = _ray(address) if address is not None else None
+    if ray is None:
+        return None, False, {"kind": "sequential", "why": "Ray is not installed" if address else "--ray off"}
+    joined = _connect(ray, address)
+    try:
+        nodes = _check_fits(ray, cpus, memory)
+    except InputError:
+        if joined:
+            ray.shutdown()
+        raise
+    where = {None: "this process's", "local": "started here"}.get(joined, joined)
+    return ray, joined is not None, {"kind": "ray", "ray": ray.__version__, "address": where, "nodes": len(nodes),
+                         "cpus": ray.cluster_resources().get("CPU", 0), "workers": workers, "cpus_per_map": cpus,
+                         "memory_per_map_gb": memory / 2**30}
+
+
+def _lock(root: Path) -> Any:
+    """Hold ``root/.batch.lock`` (released when this process ends, killed or not); a second batch writing
+    the same folder at once raises ``InputError``."""
+    import fcntl
+
+    f = open(root / ".batch.lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise InputError(f"{root}: another batch is writing this folder; wait for it or pick another --out") from None
+    return f
+
+
+def _plan_line(n: int, todo: int, batch: Batch) -> str:
+    e = batch.engine
+    where = (f"on Ray {e['ray']} ({e['address']}, {e['nodes']} node{'s' * (e['nodes'] > 1)}, {e['cpus']:g} CPUs"
+             + (f", at most {e['workers']} at once)" if e["workers"] else ")")) if e["kind"] == "ray" else \
+        f"one after another in this process ({e['why']}" + \
+        ("; pip install 'touchmap[cluster]' to map them in parallel)" if e["why"] != "--ray off" else ")")
+    done = batch.counts()["skipped"]
+    return f"{n} recording{'s' * (n != 1)}: {done} done before (--redo maps them again), {todo} to map {where}"
 
 
 def run_batch(recordings: list[Recording], out: str | Path, options: RecordingOptions | None = None, *,
@@ -190,33 +270,21 @@ def run_batch(recordings: list[Recording], out: str | Path, options: RecordingOp
               memory_gb: float = MEMORY_PER_MAP_GB, redo: bool = False,
               log: Callable[[str], None] = print) -> dict:
     """Map ``recordings`` into ``out`` (see the module's docstring); returns batch.json's content.
-    ``log`` gets the engine line and one progress line per recording finished."""
+    ``log`` gets the plan, one progress line per recording finished and the totals."""
     options = options or RecordingOptions()
     root = output_folder(out).resolve()
-    root.mkdir(exist_ok=True)
-    (root / LOGS).mkdir(exist_ok=True)
-    if redo:
-        for rec in recordings:
-            shutil.rmtree(root / rec.name, ignore_errors=True)
-    ray = _ray(address) if address is not None else None
-    joined, engine = False, {"kind": "sequential", "why": "Ray is not installed" if address else "--ray off"}
+    ray, joined, engine = _engine(address, workers, cpus, memory_gb * 2**30)
     try:
-        if ray is not None:
-            joined = _connect(ray, address)
-            nodes = _check_fits(ray, cpus, memory_gb * 2**30)
-            engine = {"kind": "ray", "ray": ray.__version__, "address": address, "nodes": len(nodes),
-                      "cpus": ray.cluster_resources().get("CPU", 0), "workers": workers, "cpus_per_map": cpus,
-                      "memory_per_map_gb": memory_gb}
+        (root / LOGS).mkdir(parents=True, exist_ok=True)
+        lock = _lock(root)
+        if redo:
+            for rec in recordings:
+                shutil.rmtree(root / rec.name, ignore_errors=True)
         batch = Batch(recordings, root, engine)
         todo = [r for r in recordings if r.name in batch.pending()]
         for r in todo:
             (root / LOGS / f"{r.name}.log").unlink(missing_ok=True)
-        c = batch.counts()
-        log(f"{len(recordings)} recordings: {c['skipped']} done before (--redo maps them again), {len(todo)} to map "
-            + (f"on Ray {ray.__version__} ({len(nodes)} node{'s' * (len(nodes) > 1)}, {engine['cpus']:g} CPUs"
-               f"{f', at most {workers} at once' if workers else ''})" if ray is not None else
-               f"one after another in this process ({engine['why']}"
-               + ("; pip install 'touchmap[cluster]' to map them in parallel)" if address else ")")))
+        log(_plan_line(len(recordings), len(todo), batch))
         results = _on_ray(ray, todo, str(root), options, workers, cpus, memory_gb * 2**30) if ray is not None \
             else _sequential(todo, str(root), options)
         for k, (name, result) in enumerate(results, 1):
@@ -225,6 +293,7 @@ def run_batch(recordings: list[Recording], out: str | Path, options: RecordingOp
     finally:
         if joined:
             ray.shutdown()
+    lock.close()
     c = batch.counts()
     log(f"{c['done']} mapped, {c['skipped']} skipped (done before), {c['failed']} failed in "
         f"{time.perf_counter() - batch.started:.1f} s; {batch.path}")

@@ -11,6 +11,7 @@ import pytest
 
 import app
 from fusion.collection import find_recordings, unique_names
+from helpers import voxel_table
 from inference.errors import InputError
 from scenes import make_scene, write_sequence
 
@@ -29,9 +30,9 @@ def test_without_ray_installed_the_batch_maps_one_after_another_says_so_and_matc
     assert batch["engine"]["kind"] == "sequential" and batch["counts"] == {"done": 2, "failed": 0, "skipped": 0,
                                                                            "pending": 0}
     assert app.main(["process", str(tmp_path / "col" / "ice"), "--out", str(tmp_path / "ice"), *MAPPING]) == 0
-    with np.load(tmp_path / "ice" / "map.npz") as a, np.load(tmp_path / "maps" / "ice" / "map.npz") as b:
-        for k in a.files:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    a, b = voxel_table(tmp_path / "ice" / "map.npz"), voxel_table(tmp_path / "maps" / "ice" / "map.npz")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     assert app.main(["batch", str(tmp_path / "col"), "--out", str(tmp_path / "m2"), "--ray", "10.0.0.1:6379"]) == 2
     assert "error: --ray 10.0.0.1:6379 needs Ray: pip install 'touchmap[cluster]'" in capsys.readouterr().err
 

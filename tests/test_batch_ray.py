@@ -37,7 +37,7 @@ GOOD = ("cone", "board", "random:3")
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
     """One Ray instance for the module: two worker CPUs, as the acceptance asks, on this 2-core machine."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
     yield
     ray.shutdown()
 
@@ -59,11 +59,15 @@ def process(seq: Path, out: Path) -> Path:
 
 
 def assert_same_outputs(a: Path, b: Path) -> None:
-    """map.npz array for array (the zip's member times differ), the meshes as geometry and per-vertex values
-    (Open3D's extraction order varies), summary.json but for its timings."""
+    """map.npz's voxels array-exactly in block-coordinate order (Open3D's hash order varies from run to run)
+    and its other arrays (segments, drags, cameras, metadata) exactly; the meshes as geometry and per-vertex
+    values (so does the extraction order); summary.json but for its timings."""
+    va, vb = voxel_table(a / "map.npz"), voxel_table(b / "map.npz")
+    for k in va:
+        np.testing.assert_array_equal(va[k], vb[k], err_msg=k)
     with np.load(a / "map.npz") as za, np.load(b / "map.npz") as zb:
         assert sorted(za.files) == sorted(zb.files)
-        for k in za.files:
+        for k in (k for k in za.files if k in ("cameras", "meta") or k.startswith(("seg_", "drag_"))):
             np.testing.assert_array_equal(za[k], zb[k], err_msg=k)
     for mesh in ("mesh.ply", "mesh_friction.ply"):
         for x, y in zip(canonical(read_ply(a / mesh)), canonical(read_ply(b / mesh))):
