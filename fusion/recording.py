@@ -35,8 +35,8 @@ class RecordingOptions:
     ROS bag topics and frames; ``segmenter`` "onnx", "labels" or "none", with ``fastsam`` and ``segformer``
     ONNX files of the user's own models, ``label_map`` ("dms" or a JSON file) for a SegFormer without class
     names and ``class_nms`` for a multi-class YOLOv8-seg; ``voxel_size`` and ``depth_max`` in metres (None:
-    ``MapSettings``' defaults); ``preset``; ``library`` a material library JSON (None: the shipped one); ``device`` Open3D's;
-    ``threads`` onnxruntime threads per model; ``checkpoint_every`` frames between checkpoints (0: never);
+    ``MapSettings``' defaults); ``preset``; ``library`` a material library JSON (None: the shipped one);
+    ``device`` Open3D's; ``threads`` onnxruntime threads per model; ``checkpoint_every`` frames between checkpoints (0: never);
     ``render`` whether to write render.png; ``probes`` a probes.json to apply after fusion.
     """
 
