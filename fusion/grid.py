@@ -144,6 +144,14 @@ class SemanticMap:
     def _rows(self, name: str) -> o3c.Tensor:
         return self.grid.attribute(name).reshape((-1, self.channels[name]))
 
+    def attribute_view(self, name: str) -> np.ndarray:
+        """(rows, channels) float32 numpy view of attribute ``name`` in the grid's own memory (CPU maps only;
+        valid until the grid grows)."""
+        view = self._rows(name).numpy()
+        if not (view.flags.c_contiguous and view.flags.writeable):
+            raise RuntimeError(f"attribute {name!r} is not a writable contiguous view")  # Open3D's are
+        return view
+
     def read_attribute(self, name: str, flat: np.ndarray) -> np.ndarray:
         """(n, channels) float32 copy of attribute ``name`` at flat indices (all >= 0)."""
         flat = np.asarray(flat, dtype=np.int64)

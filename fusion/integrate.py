@@ -26,7 +26,14 @@ from inference.dirichlet import add_class_shares, add_vision_evidence, row_sums
 from inference.errors import InputError
 from fusion.inputs import (UNKNOWN_LABEL, Camera, Semantics, as_camera, as_color, as_depth, as_instances, as_pose,
                            as_semantics)
-from fusion.segments import integrate_instances
+from fusion.segments import fuse_majority, integrate_instances
+
+try:
+    from fusion import kernels
+except ImportError:  # pragma: no cover - numba is a dependency; without it the numpy reference runs
+    kernels = None
+COMPILED = kernels is not None
+"""Whether CPU maps use the compiled semantic update (``fusion.kernels``) rather than the numpy reference."""
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -148,7 +155,8 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
     pixels = np.flatnonzero(valid)
     lattice = _lattice(tuple(cam.K[[0, 1, 0, 1], [0, 1, 2, 2]]), cam.width, *valid.shape, stride, ou, ov)
     at = np.take(lattice.image_index, pixels)
-    if sem.probs is not None:
+    probs = None
+    if sem.probs is not None and not _compiled(smap):
         probs = np.take(sem.probs.reshape(-1, smap.k), at, axis=0)
         total = row_sums(probs)
         if not (total > 0).all():
@@ -161,8 +169,31 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
         return 0, 0
     m = s.band_steps
     voxels = _band_voxels(T_wc, s, lattice, pixels, np.take(depth.reshape(-1), at))
-    flat = _voxel_rows(voxels, blocks, s.block_resolution, _label_bits(smap.k) if sem.labels is not None else 0)
+    compiled = _compiled(smap)
+    flat = _voxel_rows(voxels, blocks, s.block_resolution,
+                       _label_bits(smap.k) if sem.labels is not None and not compiled else 0)
+    inst = None if instances is None else np.take(instances.reshape(-1), at)
+    if compiled:
+        return semantic_update_compiled(smap, flat, blocks, sem, at, probs, inst)
+    return semantic_update_numpy(smap, flat, blocks, sem, at, probs,
+                                 np.tile(inst, 2 * m + 1) if inst is not None and m else inst)
+
+
+def _compiled(smap: "SemanticMap") -> bool:
+    return COMPILED and smap.on_cpu
+
+
+def semantic_update_numpy(smap: "SemanticMap", flat: np.ndarray, blocks: FrameBlocks, sem: Semantics,
+                          at: np.ndarray, probs: np.ndarray | None,
+                          instances: np.ndarray | None) -> tuple[int, int]:
+    """The reference semantic update (numpy, any device): samples' grid rows ``flat`` ((2m + 1) n, j-major
+    over the band; negative: none) of the n pixels ``at`` (flat image indices), their label image or their
+    probability rows ``probs`` (n, k, normalised), the samples' instance ids or None. Eq. (4) with the cap
+    per voxel, on the mean evidence of its samples; returns (pixels, voxels) used. ``fusion.kernels`` does
+    the same compiled (``semantic_update_compiled``)."""
     w, cap = smap.preset.frame_weight, smap.preset.concentration_cap
+    n = len(at)
+    m = smap.settings.band_steps
     if sem.labels is not None:
         labels = np.take(sem.labels.reshape(-1), at)
         rows, (index, classes, shares) = _label_shares(flat, np.tile(labels, 2 * m + 1) if m else labels, smap.k)
@@ -174,9 +205,37 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
         beta = add_vision_evidence(beta, evidence, weight=w, cap=cap, out=beta)
     smap.write_beta(rows, beta)
     if instances is not None:
-        inst = np.take(instances.reshape(-1), at)
-        integrate_instances(smap, flat, np.tile(inst, 2 * m + 1) if m else inst)
+        integrate_instances(smap, flat, instances)
     return n, len(rows)
+
+
+def semantic_update_compiled(smap: "SemanticMap", flat: np.ndarray, blocks: FrameBlocks, sem: Semantics,
+                             at: np.ndarray, probs: np.ndarray | None,
+                             instances: np.ndarray | None) -> tuple[int, int]:
+    """``semantic_update_numpy`` by the compiled kernels of ``fusion.kernels``, in place in the grid's memory
+    (CPU maps): probability rows are read straight from the image (``probs`` unused: pass None), and
+    ``instances`` are per pixel (not tiled over the band)."""
+    from fusion.grid import BETA_FLOOR
+
+    r3 = smap.voxels_per_block
+    beta = smap.attribute_view("beta")
+    block_slot = np.full(int(blocks.buffer.max(initial=0)) + 1, -1, dtype=np.int64)
+    block_slot[np.sort(blocks.buffer)] = np.arange(len(blocks.buffer))  # numbered in memory order
+    cap = smap.preset.concentration_cap
+    inst = np.zeros(0, dtype=np.int64) if instances is None else instances.astype(np.int64, copy=False)
+    args = (inst, block_slot, r3, smap.initial_beta,
+            np.float32(smap.preset.frame_weight), kernels.NO_CAP if cap is None else np.float32(cap),
+            np.float32(BETA_FLOOR))
+    if sem.labels is not None:
+        vrows, vinst = kernels.update_labels(beta, flat, np.take(sem.labels.reshape(-1), at), *args)
+        n = len(at)
+    else:
+        image = np.ascontiguousarray(sem.probs.reshape(-1, smap.k), dtype=np.float32)
+        vrows, vinst, n = kernels.update_probs(beta, flat, image, at, *args)
+    if instances is not None:
+        some = vinst > 0
+        fuse_majority(smap, vrows[some], vinst[some])
+    return int(n), len(vrows)
 
 
 class Lattice(NamedTuple):

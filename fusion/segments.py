@@ -246,7 +246,15 @@ def integrate_instances(smap: "SemanticMap", rows: np.ndarray, instance: np.ndar
     vrow, vinst = keys // 65536, keys % 65536
     order = np.lexsort((-counts, vrow))
     first = order[np.r_[True, vrow[order][1:] != vrow[order][:-1]]]
-    vrow, vinst = vrow[first], vinst[first]
+    return fuse_majority(smap, vrow[first], vinst[first])
+
+
+def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray) -> int:
+    """Fuse the frame's instance ``vinst`` (> 0) that most samples of each voxel (grid rows ``vrow``, no
+    repeats, any order) carry into the voxels' segments (``Segments.associate``, ``fuse_label``); returns
+    the voxels relabelled."""
+    if not len(vrow):
+        return 0
     stored = smap.read_attribute("segment", vrow)
     table = smap.segments
     current = table.resolve(stored[:, 0].astype(np.int64))

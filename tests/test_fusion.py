@@ -636,7 +636,10 @@ def test_geometry_only_and_matrix_intrinsics():
 
 def test_device_tensor_path_matches_numpy_views(monkeypatch):
     """Off the CPU the map reads and writes attributes through Open3D tensor indexing instead of numpy
-    views; forcing that path on the CPU gives the same map."""
+    views; forcing that path on the CPU gives the same map. Both take the numpy semantic update (the
+    compiled one, which needs numpy views, is compared with it in test_kernels.py)."""
+    from fusion import integrate
+    monkeypatch.setattr(integrate, "COMPILED", False)
     seq, frames = sequence()
     def probed_map() -> SemanticMap:
         m = build(voxel_size=0.02)

@@ -1,0 +1,212 @@
+"""Compiled (numba) kernels of the per-frame semantic update: eq. (4) with the concentration cap, fused.
+
+``fusion.integrate`` finds, for every pixel sample of a frame, the grid row of the voxel it reaches
+(negative: none). The numpy reference then sorts the samples by voxel, averages their evidence per voxel and
+reads, updates and writes each voxel's k beta values in separate passes (``fusion.integrate.
+semantic_update_numpy``, through ``inference.dirichlet.add_class_shares`` / ``add_vision_evidence``). These
+kernels do the same in two passes over the samples and one over the voxels, without sorting: a voxel's
+samples are grouped through a scratch table over the frame's blocks (``block_slot`` maps a grid block to its
+place among the frame's blocks), and each observed voxel's k values are read and written once, in place in
+the grid's own memory. Per voxel v with samples S_v (seed paper eq. 4 and the preset's cap, as
+``inference.dirichlet.add_vision_evidence`` documents it):
+
+    e_v = mean over s in S_v of the sample's evidence (one-hot label or normalised probabilities)
+    beta_v <- beta_v (initial_beta if v has no evidence yet) + w e_v
+    beta_v <- beta_v * min(1, cap / sum(beta_v)),   then floored at ``floor`` (float32's smallest normal)
+
+Sums run in sample order, as the reference's do; the cap's row sum is sequential here and BLAS's there, so
+results agree to float32 rounding (tests compare them on random frames). Compiled once and cached on disk
+(``cache=True``); ``nogil`` lets the pipeline's reader and segmenter threads run meanwhile.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+NO_CAP = np.float32(np.inf)
+"""The cap passed when the preset has none."""
+
+
+@njit(cache=True, nogil=True)
+def _group(rows, keep, block_slot, r3):  # pragma: no cover - compiled
+    """Group the samples by voxel without sorting. Sample s (j-major over the band) is of pixel
+    s % len(keep); samples with a negative row or ``keep`` false at their pixel are left out. Returns (the
+    voxels' grid rows, in memory order when ``block_slot`` numbers the frame's blocks in buffer order (-1:
+    not the frame's); start (u + 1,); members: the pixel of each sample, grouped by voxel, each voxel's in
+    sample order).
+
+    A counting sort in two levels, by block and then by voxel within the block, so every table it counts
+    in stays in cache, and the update then reads and writes the grid in memory order. One integer division
+    per sample (the rest are table look-ups: divisions cost tens of cycles)."""
+    n = rows.shape[0]
+    period = keep.shape[0]
+    m = 0
+    for b in range(block_slot.shape[0]):
+        m = max(m, block_slot[b] + 1)
+    block = np.empty(n, dtype=np.int32)
+    local = np.empty(n, dtype=np.int32)
+    pixel = np.empty(n, dtype=np.int32)
+    bstart = np.zeros(m + 1, dtype=np.int64)
+    p = 0
+    for s in range(n):
+        r = rows[s]
+        pixel[s] = p
+        ok = r >= 0 and keep[p]
+        p += 1
+        if p == period:
+            p = 0
+        if not ok:
+            block[s] = -1
+            continue
+        q = r // r3
+        j = block_slot[q]
+        block[s] = j
+        local[s] = r - q * r3
+        bstart[j + 1] += 1
+    for j in range(m):
+        bstart[j + 1] += bstart[j]
+    total = bstart[m]
+    by_local = np.empty(total, dtype=np.int32)  # the samples' voxel in the block and pixel, by block
+    by_pixel = np.empty(total, dtype=np.int32)
+    fill = bstart[:m].copy()
+    for s in range(n):
+        j = block[s]
+        if j >= 0:
+            by_local[fill[j]] = local[s]
+            by_pixel[fill[j]] = pixel[s]
+            fill[j] += 1
+    buffer_of = np.empty(m, dtype=np.int64)
+    for b in range(block_slot.shape[0]):
+        if block_slot[b] >= 0:
+            buffer_of[block_slot[b]] = b
+    vrows = np.empty(total, dtype=np.int64)
+    start = np.empty(total + 1, dtype=np.int64)
+    members = np.empty(total, dtype=np.int32)
+    count = np.zeros(r3, dtype=np.int64)
+    u = 0
+    for j in range(m):
+        a, b = bstart[j], bstart[j + 1]
+        if a == b:
+            continue
+        for t in range(a, b):
+            count[by_local[t]] += 1
+        at = a
+        for v in range(r3):  # voxels of the block in memory order; count becomes each one's fill position
+            c = count[v]
+            if c:
+                start[u] = at
+                vrows[u] = buffer_of[j] * r3 + v
+                count[v] = at
+                at += c
+                u += 1
+        for t in range(a, b):
+            v = by_local[t]
+            members[count[v]] = by_pixel[t]
+            count[v] += 1
+        for t in range(a, b):
+            count[by_local[t]] = 0
+    start[u] = total
+    return vrows[:u], start[:u + 1], members
+
+
+@njit(cache=True, nogil=True)
+def _update(beta, acc, row, initial, weight, cap, floor):  # pragma: no cover - compiled
+    """One voxel: beta[row] <- floor(cap((beta[row] or initial) + weight * acc)); reads and writes its k
+    values once."""
+    k = beta.shape[1]
+    b = beta[row]
+    fresh = not b[0] > 0
+    total = np.float32(0.0)
+    for c in range(k):
+        acc[c] = (initial[c] if fresh else b[c]) + weight * acc[c]
+        total += acc[c]
+    scale = np.float32(1.0)
+    if total > cap:
+        scale = cap / total
+    for c in range(k):
+        x = acc[c] * scale
+        b[c] = x if x > floor else floor
+
+
+@njit(cache=True, nogil=True)
+def _majority(members, a, b, instance):  # pragma: no cover - compiled
+    """The instance id (> 0) most of the pixels members[a:b] carry (ties: the smallest id); 0 if none."""
+    best, best_n = 0, 0
+    for j in range(a, b):
+        x = instance[members[j]]
+        if x <= 0:
+            continue
+        cnt = 0
+        for q in range(a, b):
+            cnt += instance[members[q]] == x
+        if cnt > best_n or (cnt == best_n and x < best):
+            best, best_n = x, cnt
+    return best
+
+
+@njit(cache=True, nogil=True)
+def update_labels(beta, rows, labels, instance, block_slot, r3, initial, weight, cap,
+                  floor):  # pragma: no cover - compiled
+    """Label samples: sample s has grid row ``rows[s]`` (negative: none) and label ``labels[s % len(labels)]``
+    (< k); each voxel gets the share of each label among its samples as evidence. ``instance`` (per pixel
+    like ``labels``, or empty) gives each voxel the instance most of its samples carry. Returns (the voxels' grid rows, their
+    instance ids: 0 = none)."""
+    k = beta.shape[1]
+    keep = np.ones(labels.shape[0], dtype=np.bool_)
+    vrows, start, members = _group(rows, keep, block_slot, r3)
+    u = vrows.shape[0]
+    acc = np.empty(k, dtype=np.float32)
+    inst = np.zeros(u if instance.shape[0] else 0, dtype=np.int64)
+    for i in range(u):
+        a, b = start[i], start[i + 1]
+        acc[:] = 0
+        for j in range(a, b):
+            acc[labels[members[j]]] += np.float32(1.0)
+        total = np.float32(b - a)
+        for c in range(k):
+            acc[c] /= total
+        _update(beta, acc, vrows[i], initial, weight, cap, floor)
+        if instance.shape[0]:
+            inst[i] = _majority(members, a, b, instance)
+    return vrows, inst
+
+
+@njit(cache=True, nogil=True)
+def update_probs(beta, rows, probs, pixel_of, instance, block_slot, r3, initial, weight, cap,
+                 floor):  # pragma: no cover - compiled
+    """Probability samples: sample s reads row ``pixel_of[s % len(pixel_of)]`` of ``probs`` (pixels, k); a
+    row summing to 0 gives no evidence, one not summing to 1 (within 1e-6) is normalised. Each voxel gets the
+    mean of its samples' rows. Returns (the voxels' grid rows, their instance ids as in ``update_labels``,
+    pixels with evidence)."""
+    k = beta.shape[1]
+    n_pixels = pixel_of.shape[0]
+    norm = np.empty(n_pixels, dtype=np.float32)
+    keep = np.empty(n_pixels, dtype=np.bool_)
+    used = 0
+    for p in range(n_pixels):
+        t = np.float32(0.0)
+        for c in range(k):
+            t += probs[pixel_of[p], c]
+        keep[p] = t > 0
+        norm[p] = np.float32(1.0) if abs(t - 1) <= 1e-6 else t
+        used += keep[p]
+    vrows, start, members = _group(rows, keep, block_slot, r3)
+    u = vrows.shape[0]
+    acc = np.empty(k, dtype=np.float32)
+    inst = np.zeros(u if instance.shape[0] else 0, dtype=np.int64)
+    for i in range(u):
+        a, b = start[i], start[i + 1]
+        acc[:] = 0
+        for j in range(a, b):
+            p = members[j]
+            src = pixel_of[p]
+            t = norm[p]
+            for c in range(k):
+                acc[c] += probs[src, c] / t
+        count = np.float32(b - a)
+        for c in range(k):
+            acc[c] /= count
+        _update(beta, acc, vrows[i], initial, weight, cap, floor)
+        if instance.shape[0]:
+            inst[i] = _majority(members, a, b, instance)
+    return vrows, inst, used
