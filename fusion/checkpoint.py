@@ -27,7 +27,7 @@ def save_checkpoint(run: "MapRun", folder: Path) -> None:
     """Write ``run``'s map, truth views and state into ``folder`` (created if missing)."""
     folder.mkdir(exist_ok=True)
     tag = f"{run.next_frame:06d}"
-    save_map(run.map, folder / f"checkpoint-{tag}.npz")
+    save_map(run.map, folder / f"checkpoint-{tag}.npz", exact=True)
     truth = {}
     t = run.truth
     for j, (T, d, lab, ins) in enumerate(zip(t.poses, t.depths, t.labels, t.instances)):

@@ -1,20 +1,27 @@
-"""Save and load a whole ``SemanticMap`` as one uncompressed ``.npz``, without pickle.
+"""Save and load a whole ``SemanticMap`` as one compact ``.npz``, without pickle.
 
-Contents (format ``touchmap-map``, version ``FORMAT_VERSION``):
+Contents (format ``touchmap-map``, version ``FORMAT_VERSION``; version 2 files, uncompressed float32, still
+load):
 - ``meta``: UTF-8 JSON bytes (format, version, settings, preset, library, frames integrated);
 - ``block_keys`` (n, 3) int32: the allocated blocks;
 - per grid attribute NAME (``tsdf``, ``weight``, ``color``, ``beta`` and, with the dense layout, ``a``,
   ``kappa``, ``b``, ``gamma``): ``NAME_mask``, the bits (``np.packbits``, little bit order) of the n * res^3
-  voxels, block by block in Open3D's local order, whose row is not all zeros, and ``NAME`` (m, channels)
-  float32, those rows. Most allocated voxels are empty and most hold no class evidence, so this is a
-  fraction of the grid's size;
+  voxels, block by block in Open3D's local order, whose row is not all zeros, and ``NAME`` (m, channels),
+  those rows. Most allocated voxels are empty and most hold no class evidence, so this is a fraction of
+  the grid's size. Rows are float32, except (``COMPACT``) ``weight`` as uint16 (Open3D's weights count
+  frames: exact while below 65536, else float32) and, unless saved ``exact``, ``tsdf`` and ``color`` as
+  float16 (a TSDF step of at most 2^-11 of the truncation distance, 0.02 mm at 1 cm voxels; colour within
+  0.06 of 255). Members that compress well (masks, ``beta``, ``segment``, the tables) are deflated
+  (level 1); float16 rows, which do not, are stored. Checkpoints are saved ``exact`` (a resumed run gives
+  the same map bit for bit); ``map.npz`` compact;
 - with the sparse layout, its table: ``ng_keys`` (m, 3) int32 and ``ng_a``, ``ng_kappa``, ``ng_b``,
   ``ng_gamma`` (m, k) float32;
 - the segment table and the drag records (``SEGMENT_ARRAYS``; the voxels' ids are the ``segment`` attribute);
 - ``cameras`` (c, 4, 4) float64: the camera-to-world pose of each integrated frame (``SemanticMap.cameras``),
   which pictures of the map look from. Optional: a file without it loads with no cameras.
 
-Saving is atomic (``scenes.formats.files.atomic_write``). Loading reads every member's npy header first and checks
+Saving is atomic (``scenes.formats.files.atomic_write``) and reads the grid a chunk of blocks at a time, so it
+needs little memory beyond the rows it writes. Loading reads every member's npy header first and checks
 dtype, shape and that the member's stored size matches them, then the masks' bit counts against the row counts,
 all before the map is allocated, so a damaged or truncated file cannot make it allocate what the file does
 not hold; every fault raises ``InputError`` naming the file.
@@ -23,6 +30,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +47,17 @@ from fusion.segments import Segments
 from fusion.settings import MapSettings
 
 FORMAT = "touchmap-map"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """2: voxel segments (grid attribute ``segment``) and the segment table with the drag records; later the
-optional ``cameras``."""
+optional ``cameras``. 3: members deflated, ``weight`` uint16, ``tsdf`` and ``color`` float16 (``COMPACT``)."""
+READS = (2, 3)
+"""Versions ``load_map`` reads."""
+COMPACT = {"weight": ("<u2",), "tsdf": ("<f2",), "color": ("<f2",)}
+"""Attributes that may be stored in other dtypes than float32 (loaded as float32)."""
+DEFLATE_LEVEL = 1
+"""zlib level of deflated members: beta rows shrink about 20x at level 1, at 200 MB/s here."""
+CHUNK_BLOCKS = 2048
+"""Blocks read per step when saving."""
 SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)),
                   "drag_segment": ("<i8", (None,)), "drag_look": ("<i8", (None,)), "drag_point": ("<f8", (None, 3)),
                   "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
@@ -50,17 +66,16 @@ SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)
 _BITS = "little"
 
 
-def save_map(smap: SemanticMap, path: str | Path) -> Path:
-    """Write the map to ``path`` (conventionally ``*.npz``) atomically; returns the path."""
+def save_map(smap: SemanticMap, path: str | Path, *, exact: bool = False) -> Path:
+    """Write the map to ``path`` (conventionally ``*.npz``) atomically; returns the path. ``exact`` keeps
+    ``tsdf`` and ``color`` float32 (checkpoints), otherwise they are stored as float16 (see the module
+    docstring)."""
     keys, buf = smap.active_blocks()
-    r3 = smap.voxels_per_block
-    flat = (buf[:, None] * r3 + np.arange(r3)).reshape(-1)
     arrays: dict[str, np.ndarray] = {"block_keys": keys.astype(np.int32)}
     for name in smap.channels:
-        rows = smap.read_attribute(name, flat)
-        used = rows.any(axis=1)
-        arrays[f"{name}_mask"] = np.packbits(used, bitorder=_BITS)
-        arrays[name] = rows[used]
+        mask, rows = _used_rows(smap, name, buf)
+        arrays[f"{name}_mask"] = np.packbits(mask, bitorder=_BITS)
+        arrays[name] = _stored(name, rows, exact)
     if isinstance(smap.ng, SparseNormalGamma):
         ng_keys, ng_values = smap.ng.export()
         arrays["ng_keys"] = ng_keys.astype(np.int32)
@@ -72,7 +87,44 @@ def save_map(smap: SemanticMap, path: str | Path) -> Path:
             "preset": smap.preset.to_dict(), "library": smap.library.to_dict(),
             "frames_integrated": smap.frames_integrated}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
-    return atomic_write(path, lambda f: np.savez(f, **arrays))
+    return atomic_write(path, lambda f: _write_npz(f, arrays))
+
+
+def _used_rows(smap: SemanticMap, name: str, buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mask over the blocks' voxels of rows not all zero, those rows), read ``CHUNK_BLOCKS`` at a time."""
+    r3 = smap.voxels_per_block
+    masks, parts = [], []
+    for s in range(0, len(buf), CHUNK_BLOCKS):
+        flat = (buf[s:s + CHUNK_BLOCKS, None] * r3 + np.arange(r3)).reshape(-1)
+        rows = smap.read_attribute(name, flat)
+        used = rows.any(axis=1)
+        masks.append(used)
+        parts.append(rows[used])
+    ch = smap.channels[name]
+    return (np.concatenate(masks) if masks else np.zeros(0, dtype=bool),
+            np.concatenate(parts) if parts else np.zeros((0, ch), dtype=np.float32))
+
+
+def _stored(name: str, rows: np.ndarray, exact: bool) -> np.ndarray:
+    """The rows of attribute ``name`` in the dtype they are stored in."""
+    if name == "weight" and len(rows) and rows.max() < 65536 and np.array_equal(rows, np.round(rows)):
+        return rows.astype(np.uint16)
+    if name in ("tsdf", "color") and not exact:
+        return rows.astype(np.float16)
+    return rows
+
+
+def _write_npz(f: Any, arrays: dict[str, np.ndarray]) -> None:
+    """An ``.npz`` (what ``np.load`` reads): float16 members stored, the rest deflated at ``DEFLATE_LEVEL``."""
+    with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=DEFLATE_LEVEL,
+                         allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            info: str | zipfile.ZipInfo = f"{name}.npy"
+            if arr.dtype == np.float16:
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_STORED
+            with zf.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.ascontiguousarray(arr), allow_pickle=False)
 
 
 def load_shown(path: str | Path) -> tuple[SemanticMap | None, Any, Any, list | None]:
@@ -123,7 +175,7 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
             for name, ch in attribute_channels(k, settings.ng_layout).items():
                 _expect(members, f"{name}_mask", "u1", (-(-n * r3 // 8),), where)
                 masks[name] = np.unpackbits(npz[f"{name}_mask"], count=n * r3, bitorder=_BITS).view(bool)
-                _expect(members, name, "<f4", (int(masks[name].sum()), ch), where)
+                _expect(members, name, ("<f4",) + COMPACT.get(name, ()), (int(masks[name].sum()), ch), where)
             sparse = settings.ng_layout == "sparse"
             if sparse:
                 _expect(members, "ng_keys", "<i4", (None, 3), where)
@@ -141,7 +193,7 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
             _check_segment_ids(smap, npz, where)
             smap.frames_integrated = frames
             smap.cameras = list(_checked(npz, "cameras", where)) if "cameras" in members else []
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as e:
         if isinstance(e, InputError):
             raise
         raise InputError(f"{where}: not a readable map file ({e.__class__.__name__}: {e})") from None
@@ -154,8 +206,9 @@ def _members(zf: zipfile.ZipFile, where: str) -> dict[str, tuple[np.dtype, tuple
     for info in zf.infolist():
         if not info.filename.endswith(".npy"):
             raise InputError(f"{where}: unexpected member {info.filename!r}")
-        if info.compress_type != zipfile.ZIP_STORED:
-            raise InputError(f"{where}: member {info.filename!r} is compressed; maps are stored uncompressed")
+        if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+            raise InputError(f"{where}: member {info.filename!r} is compressed with method {info.compress_type}; "
+                             "maps are stored or deflated")
         with zf.open(info) as f:
             version = np.lib.format.read_magic(f)
             if version == (1, 0):
@@ -173,12 +226,14 @@ def _members(zf: zipfile.ZipFile, where: str) -> dict[str, tuple[np.dtype, tuple
     return out
 
 
-def _expect(members: dict, name: str, dtype: str, shape: tuple, where: str) -> None:
-    """Check member ``name`` has ``dtype`` and ``shape`` (None = any length)."""
+def _expect(members: dict, name: str, dtype: str | tuple[str, ...], shape: tuple, where: str) -> None:
+    """Check member ``name`` has ``dtype`` (or one of several) and ``shape`` (None = any length)."""
     if name not in members:
         raise InputError(f"{where}: missing array {name!r}")
     dt, sh = members[name]
-    if dt != np.dtype(dtype) or len(sh) != len(shape) or any(e is not None and e != s for s, e in zip(sh, shape)):
+    allowed = (dtype,) if isinstance(dtype, str) else dtype
+    dtype = allowed[0]
+    if dt not in [np.dtype(d) for d in allowed] or len(sh) != len(shape) or any(e is not None and e != s for s, e in zip(sh, shape)):
         raise InputError(f"{where}: array {name!r} is {dt}{sh}, expected {np.dtype(dtype)}"
                          f"{tuple('n' if e is None else e for e in shape)}")
 
@@ -190,9 +245,9 @@ def _meta(raw: np.ndarray, where: str) -> dict:
         raise InputError(f"{where}: the map's metadata is not valid JSON") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise InputError(f"{where}: not a touchmap map file")
-    if meta.get("version") != FORMAT_VERSION:
+    if meta.get("version") not in READS:
         raise InputError(f"{where}: map format version {meta.get('version')!r} is not supported "
-                         f"(this program reads version {FORMAT_VERSION})")
+                         f"(this program reads versions {', '.join(map(str, READS))})")
     for key in ("settings", "preset", "library", "frames_integrated"):
         if key not in meta:
             raise InputError(f"{where}: the map's metadata lacks {key!r}")
@@ -254,6 +309,8 @@ _POSITIVE = {"beta", "kappa", "b", "gamma", "ng_kappa", "ng_b", "ng_gamma"}
 
 def _checked(npz: Any, name: str, where: str) -> np.ndarray:
     arr = npz[name]
+    if arr.dtype != np.float32 and name in COMPACT:
+        arr = arr.astype(np.float32)
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{where}: array {name!r} holds NaN or infinite values")
     if name in _POSITIVE and not (arr > 0).all():

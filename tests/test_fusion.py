@@ -536,7 +536,7 @@ def test_save_load_export_gives_the_same_mesh_and_properties(tmp_path):
     m = build()
     r = m.probe_pixel(frames[4].pose, seq.intrinsics, *PROBE_PIXELS[0], [0.2, 0.25])
     assert r.hit
-    path = save_map(m, tmp_path / "map.npz")
+    path = save_map(m, tmp_path / "map.npz", exact=True)
     back = load_map(path)
     assert back.settings == m.settings and back.preset == m.preset and back.library == m.library
     assert back.frames_integrated == m.frames_integrated
@@ -549,6 +549,58 @@ def test_save_load_export_gives_the_same_mesh_and_properties(tmp_path):
         assert np.array_equal(sa[k], sb[k]), k
     # The probed voxels' friction survives: a probe-touched point reads the same after loading.
     np.testing.assert_array_equal(m.query(r.point).friction_mean, back.query(r.point).friction_mean)
+
+
+def test_a_compact_map_loads_to_the_same_map(tmp_path):
+    """The default (compact) file: every attribute but tsdf and colour exact; those within float16's step
+    (tsdf 2^-11 of the truncation distance, colour 1/16 of 255); the mesh from it has the same labels and
+    semantics per vertex and vertices within 0.01 voxel; its colours differ by at most 1 of 255. Reloaded
+    and saved again, it is the same file (a probe that rewrites a map does not drift it)."""
+    from fusion.store import COMPACT
+    m = noisy_map()
+    path = save_map(m, tmp_path / "map.npz")
+    with np.load(path) as z:
+        assert {z[n].dtype.str for n in COMPACT} == {"<u2", "<f2"}
+    back = load_map(path)
+    sa, sb = voxel_table(m), voxel_table(back)
+    for k in sa:
+        if k == "tsdf":
+            np.testing.assert_allclose(sb[k], sa[k], rtol=0, atol=2.0 ** -11)
+        elif k == "color":
+            np.testing.assert_allclose(sb[k], sa[k], rtol=0, atol=255 / 16)
+            assert np.abs(sb[k] - sa[k]).max() <= 0.0625
+        else:
+            assert np.array_equal(sa[k], sb[k]), k
+    a, b = m.extract_mesh(), back.extract_mesh()
+    assert len(a.vertices) == len(b.vertices)
+    tree = o3d.geometry.KDTreeFlann(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a.vertices.astype(float))))
+    match = np.array([tree.search_knn_vector_3d(v, 1)[1][0] for v in b.vertices.astype(float)])
+    assert np.abs(a.vertices[match] - b.vertices).max() <= 0.01 * VOXEL
+    for k in ("label", "segment"):
+        np.testing.assert_array_equal(a.properties[k][match], b.properties[k])
+    np.testing.assert_allclose(a.properties["confidence"][match], b.properties["confidence"], atol=1e-3)
+    assert np.abs(a.rgb[match].astype(int) - b.rgb.astype(int)).max() <= 1
+    again = save_map(back, tmp_path / "again.npz")
+    with np.load(path) as x, np.load(again) as y:
+        for k in x.files:
+            assert np.array_equal(x[k], y[k]), k
+
+
+def test_a_version_2_map_still_loads(tmp_path):
+    """Maps written before the compact format (version 2: every member stored, float32) load as they were."""
+    from fusion import store
+    m = build(voxel_size=0.04)
+    path = save_map(m, tmp_path / "v3.npz", exact=True)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(arrays["meta"].tobytes())
+    meta["version"] = 2
+    arrays["weight"] = arrays["weight"].astype(np.float32)
+    np.savez(tmp_path / "v2.npz", **{**arrays, "meta": np.frombuffer(json.dumps(meta).encode(), np.uint8)})
+    sa, sb = voxel_table(m), voxel_table(load_map(tmp_path / "v2.npz"))
+    for k in sa:
+        assert np.array_equal(sa[k], sb[k]), k
+    assert store.FORMAT_VERSION == 3
 
 
 def test_save_is_atomic_and_leaves_no_temporary_files(tmp_path):
