@@ -34,6 +34,9 @@ FRAME_MARGIN = 1.06
 Z_UP_EYE = (0.8, -1.0, 0.9)
 """Direction from the mesh to the eye of the view of a z-up world without cameras (a three-quarter view from
 above)."""
+PICTURE_VERTICES = 200_000
+"""Meshes with more vertices are clustered down to about this many before they are drawn (``cluster``): a
+640-pixel panel shows no more, and the room at 1 cm (1.06 M vertices) took 20 s to draw in full here."""
 BACKGROUND = (255, 255, 255)
 TEXT = (25, 25, 25)
 LEGEND_FILL = (242, 242, 242)
@@ -257,12 +260,35 @@ def _draw_labels(image, panel: Panel, strip: Box | None, x: int, width: int) -> 
         draw.text((x + tx, ty), name, fill=TEXT, font=font, anchor="lm")
 
 
+def cluster(vertices: np.ndarray, triangles: np.ndarray,
+            max_vertices: int = PICTURE_VERTICES) -> tuple[np.ndarray, np.ndarray]:
+    """(kept vertex indices, triangles over them) of a mesh reduced to about ``max_vertices`` by vertex
+    clustering: the vertices are binned into cubic cells (a surface's vertex count falls with the cell's
+    area), each cell keeps its first vertex, with that vertex's colour (no blending across class borders),
+    and triangles whose corners fall in fewer than three cells are dropped. Linear time; the mesh itself
+    if it is small enough."""
+    n = len(vertices)
+    if n <= max_vertices or not len(triangles):
+        return np.arange(n), np.asarray(triangles)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    spacing = np.median(np.linalg.norm(vertices[triangles[:, 0]] - vertices[triangles[:, 1]], axis=1))
+    cell = max(float(spacing), 1e-9) * np.sqrt(n / max_vertices)
+    dims = np.floor((hi - lo) / cell).astype(np.int64) + 1
+    ijk = np.floor((vertices - lo) / cell).astype(np.int64)
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    tri = inverse.reshape(-1)[triangles]
+    keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
+    return first, tri[keep]
+
+
 def _render_view(pv, panel: Panel, size: tuple[int, int], view: View) -> np.ndarray:
     """(h, w, 3) uint8 off-screen render of the panel's mesh and markers from ``view``."""
     plotter = pv.Plotter(off_screen=True, window_size=size, border=False)
     plotter.set_background(BACKGROUND)
     if len(panel.triangles):
-        plotter.add_mesh(to_polydata(panel.vertices, panel.triangles, panel.colors), scalars="rgb", rgb=True,
+        kept, triangles = cluster(np.asarray(panel.vertices), np.asarray(panel.triangles))
+        plotter.add_mesh(to_polydata(panel.vertices[kept], triangles, panel.colors[kept]), scalars="rgb", rgb=True,
                          smooth_shading=False, lighting=True)
     if panel.markers is not None and len(panel.markers):
         plotter.add_mesh(pv.PolyData(np.asarray(panel.markers, dtype=np.float64)), color="black",

@@ -295,3 +295,19 @@ def test_the_legend_names_vertices_without_class_evidence_unknown_in_grey():
     assert legend(mesh, lib) == [(lib.names[0], tuple(int(c) for c in lib.colors()[0])), ("unknown", UNKNOWN_COLOR)]
     mesh.properties["label"] = np.zeros(100, np.uint8)
     assert [name for name, _ in legend(mesh, lib)] == [lib.names[0]]
+
+
+def test_pictures_of_large_meshes_are_clustered_to_about_the_vertex_budget():
+    """A mesh over the picture's vertex budget is drawn from one vertex per cell: about the budget, every
+    triangle over three distinct kept vertices; a small mesh is drawn whole."""
+    import open3d as o3d
+    from fusion.render import cluster
+
+    sphere = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=150)
+    v, t = np.asarray(sphere.vertices), np.asarray(sphere.triangles)
+    kept, tri = cluster(v, t, max_vertices=4000)
+    assert 2000 <= len(kept) <= 8000 and len(v) > 20000
+    assert tri.max() < len(kept) and len(tri) > 2 * 2000
+    assert ((tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])).all()
+    small, same = cluster(v[:100], t[:10], max_vertices=4000)
+    assert np.array_equal(small, np.arange(100)) and np.array_equal(same, t[:10])
