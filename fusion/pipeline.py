@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -174,7 +175,7 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
                  preset: str | Preset = "default", settings: MapSettings | None = None, device: str = "CPU:0",
                  progress: Callable[[int, int], None] | None = None, checkpoint: str | Path | None = None,
                  checkpoint_every: int = CHECKPOINT_EVERY, resume: bool = False, threads: int | None = None,
-                 source: dict | None = None, tracking: TrackingSettings | None = None,
+                 source: dict | None = None, tracking: TrackingSettings | None = None, overlap: bool = True,
                  **overrides: Any) -> MapRun:
     """Map a recording: ``seq`` a ``scenes.Sequence`` or a folder (any layout ``scenes.read_any`` reads).
 
@@ -186,7 +187,9 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     (``voxel_size=0.02``) configure the map as ``SemanticMap`` does. ``progress(done, total)`` is called after
     every frame. ``checkpoint``: a folder for checkpoints every ``checkpoint_every`` frames (0: none);
     ``resume`` continues from the checkpoint there. ``tracking`` configures the camera tracker of a
-    recording without poses (``fusion.tracking.TrackingSettings``). ``source`` describes the input for the summary (filled
+    recording without poses (``fusion.tracking.TrackingSettings``). ``overlap`` reads and segments frame
+    i + 1 in a worker thread while frame i is tracked and fused; frames are still applied one by one in
+    order, so the map is the one a sequential run (``overlap=False``) gives. ``source`` describes the input for the summary (filled
     in when ``seq`` is a folder). A run where no frame can be used raises ``InputError``.
     """
     from scenes import has_poses, read_any
@@ -222,20 +225,37 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
         every += tracker.refresh - every % tracker.refresh  # checkpoint where the model view is rebuilt
     n = len(seq.frames)
     start = run.next_frame
-    for i in range(start, n):
-        _step(run, i, model, remap, tracker)
-        if tracker is not None:
-            tracker.processed(i)
-        run.next_frame = i + 1
-        if progress is not None:
-            progress(i + 1 - start, n - start)
-        if every and i > 0 and i % every == 0 and i + 1 < n:
-            save_checkpoint(run, folder)
+    ahead = ThreadPoolExecutor(1, thread_name_prefix="prepare") if overlap else None
+    pending = ahead.submit(_prepare, run, start, model, remap) if ahead and start < n else None
+    try:
+        for i in range(start, n):
+            if pending is not None:
+                prepared = pending.result()
+                pending = ahead.submit(_prepare, run, i + 1, model, remap) if i + 1 < n else None
+            else:
+                prepared = _prepare(run, i, model, remap)
+            _apply(run, prepared, tracker)
+            _after_frame(run, i, n, start, tracker, progress, every, folder)
+    finally:
+        if ahead is not None:
+            ahead.shutdown(cancel_futures=True)
     if not run.used:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
         hint = "".join(f"; {w}" for w in run.warnings if w.startswith(DEPTH_WARNING))
         raise InputError(f"no frame of the sequence could be used ({reasons}){hint}")
     return run
+
+
+def _after_frame(run: MapRun, i: int, n: int, start: int, tracker: Tracker | None,
+                 progress: Callable[[int, int], None] | None, every: int, folder: Path | None) -> None:
+    """Bookkeeping after frame ``i``: the tracker's model view, the resume point, progress, checkpoints."""
+    if tracker is not None:
+        tracker.processed(i)
+    run.next_frame = i + 1
+    if progress is not None:
+        progress(i + 1 - start, n - start)
+    if every and i > 0 and i % every == 0 and i + 1 < n:
+        save_checkpoint(run, folder)
 
 
 def _segmenter(segmenter: Any, library: MaterialLibrary, threads: int | None) -> tuple[str, Any]:
@@ -290,25 +310,35 @@ def _resume_tracker(run: MapRun, tracker: Tracker) -> None:
         tracker.accept(run.trajectory[i], frame.depth, frame.color)
 
 
-def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, tracker: Tracker | None) -> None:
-    """Read, check, segment, (track) and integrate frame ``i``; a bad frame is skipped with its reason."""
+class Prepared(NamedTuple):
+    """Frame ``index`` read, checked and segmented, not yet applied to the run: ``frame`` (None if it was
+    skipped, ``reason`` then says why), its class evidence, instances, label image for scoring, and the
+    seconds its reading and segmentation took."""
+
+    index: int
+    frame: Any
+    reason: str | None
+    semantics: Any
+    instances: Any
+    labels: Any
+    io: float
+    segmentation: float
+
+
+def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None) -> Prepared:
+    """Read, check and segment frame ``i``; touches nothing of ``run`` but reads its settings, so it can run
+    in a worker thread while the previous frame is fused (onnxruntime, OpenCV and Open3D release the GIL)."""
     from scenes import FrameError
 
-    smap, secs = run.map, run.seconds
     t0 = time.perf_counter()
     try:
         frame = run.sequence.frames[i]
     except FrameError as e:
-        run.skipped.append({"frame": i, "reason": str(e)})
-        return
-    if not run.used:
-        _check_depth_scale(run, frame.depth, i)
-    reason = frame_fault(frame, smap.settings.depth_max)
+        return Prepared(i, None, str(e), None, None, None, time.perf_counter() - t0, 0.0)
+    reason = frame_fault(frame, run.map.settings.depth_max)
     t1 = time.perf_counter()
-    secs["io"] += t1 - t0
     if reason:
-        run.skipped.append({"frame": i, "reason": reason})
-        return
+        return Prepared(i, frame, reason, None, None, None, t1 - t0, 0.0)
     labels = None if frame.labels is None or remap is None else remap[frame.labels]
     instances = None
     if callable(getattr(model, "predict_parts", None)):
@@ -318,13 +348,26 @@ def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, tracker: Tr
         semantics = model.predict(frame.color)
     elif run.segmenter == "labels":
         if frame.labels is None:
-            run.skipped.append({"frame": i, "reason": "no labels image (--segmenter labels)"})
-            return
+            return Prepared(i, frame, "no labels image (--segmenter labels)", None, None, None, t1 - t0, 0.0)
         semantics, instances = labels, frame.instances
     else:
         semantics = None
+    return Prepared(i, frame, None, semantics, instances, labels, t1 - t0, time.perf_counter() - t1)
+
+
+def _apply(run: MapRun, p: Prepared, tracker: Tracker | None) -> None:
+    """Track (without poses) and integrate a prepared frame, in frame order; a bad frame is skipped with its
+    reason."""
+    smap, secs = run.map, run.seconds
+    secs["io"] += p.io
+    secs["segmentation"] += p.segmentation
+    if p.frame is not None and not run.used:
+        _check_depth_scale(run, p.frame.depth, p.index)
+    if p.reason:
+        run.skipped.append({"frame": p.index, "reason": p.reason})
+        return
+    frame, i = p.frame, p.index
     t2 = time.perf_counter()
-    secs["segmentation"] += t2 - t1
     pose = frame.pose
     if tracker is not None:
         try:
@@ -334,10 +377,10 @@ def _step(run: MapRun, i: int, model: Any, remap: np.ndarray | None, tracker: Tr
             return
     t3 = time.perf_counter()
     secs["tracking"] += t3 - t2
-    smap.integrate(frame.depth, frame.color, semantics, run.sequence.intrinsics, pose, instances=instances)
+    smap.integrate(frame.depth, frame.color, p.semantics, run.sequence.intrinsics, pose, instances=p.instances)
     if tracker is not None:
         tracker.accept(pose, frame.depth, frame.color)
     secs["fusion"] += time.perf_counter() - t3
     run.used.append(i)
     run.trajectory[i] = np.asarray(pose, dtype=np.float64)
-    run.truth.add(i, pose, frame.depth, labels, frame.instances)
+    run.truth.add(i, pose, frame.depth, p.labels, frame.instances)

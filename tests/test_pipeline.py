@@ -217,3 +217,37 @@ def test_implausible_depths_warn_and_depth_scale_fixes_them(cone_small, tmp_path
     assert app.main(["process", str(tum), "--out", str(ok), "--segmenter", "none", "--no-render"]) == 0
     assert "warning" not in capsys.readouterr().err
     assert json.loads((ok / "summary.json").read_text())["warnings"] == []
+
+
+class _SlowSegmenter:
+    """Uniform-ish class probabilities from the image colour, at a random pace (so reading and segmenting
+    the next frame overlap fusing this one by varying amounts), recording the frames it saw."""
+
+    def __init__(self, k: int):
+        self.k, self.rng, self.seen = k, np.random.default_rng(0), []
+
+    def predict(self, rgb: np.ndarray) -> np.ndarray:
+        import time
+        time.sleep(float(self.rng.uniform(0, 0.03)))
+        self.seen.append(int(rgb.sum()))
+        c = rgb.astype(np.float32) + 1
+        p = np.concatenate([c, c[..., ::-1], c[..., :1] * 0.5] * (self.k // 7 + 1), axis=-1)[..., :self.k]
+        return p / p.sum(axis=-1, keepdims=True)
+
+
+def test_overlapped_stages_give_the_map_of_a_sequential_run():
+    """Reading and segmenting frame i + 1 while frame i is fused changes nothing: the same map (bit for bit),
+    frames used and skipped, trajectory and timings' keys, with labels and with a segmenter object."""
+    seq = make_scene("board", frames=8, width=160, height=120, seed=3)
+    for segmenter in ("labels", None):
+        runs = []
+        for overlap in (True, False):
+            model = _SlowSegmenter(LIB.k) if segmenter is None else segmenter
+            runs.append((map_sequence(seq, segmenter=model, overlap=overlap, voxel_size=0.02), model))
+        (a, ma), (b, mb) = runs
+        same_tables(voxel_table(a.map), voxel_table(b.map))
+        assert a.used == b.used and a.skipped == b.skipped and len(a.used) == 8
+        assert all(np.array_equal(a.trajectory[i], b.trajectory[i]) for i in a.used)
+        assert a.seconds.keys() == b.seconds.keys()
+        if segmenter is None:
+            assert ma.seen == mb.seen
