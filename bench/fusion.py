@@ -53,8 +53,10 @@ class _Plain:
 
     def integrate(self, depth: np.ndarray, color: np.ndarray, K: np.ndarray, T_wc: np.ndarray) -> None:
         intr, extr = o3c.Tensor(K), o3c.Tensor(np.linalg.inv(T_wc))
-        d = o3d.t.geometry.Image(o3c.Tensor(depth))
-        c = o3d.t.geometry.Image(o3c.Tensor(color.astype(np.float32) / 255.0))
+        # Converted as the map converts them (fusion.integrate.integrate_geometry): colour in one pass, depth
+        # without a copy.
+        d = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth)))
+        c = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.divide(color, np.float32(255), dtype=np.float32)))
         blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, 1.0, self.depth_max, self.trunc)
         self.grid.integrate(blocks, d, c, intr, extr, 1.0, self.depth_max, self.trunc)
 

@@ -1,8 +1,14 @@
-"""`process` end to end: frames per second on the room scene at 640x480 with the ONNX segmenter, split into
-segmentation, fusion and I/O; and tracking accuracy without poses."""
+"""`process` end to end at room scale, as a user runs it: the room scene at 640x480, 1 cm, one `app.py
+process` command per segmenter (``none``: Open3D's integrate alone, the peer; ``labels``; ``onnx``, the
+bundled models), each a fresh process (start-up, numba's cached kernels and export included), all in one
+run; fusion ratios against ``none`` of the same run; peak memory of each command (``os.wait4``'s
+``ru_maxrss``). And tracking accuracy without poses."""
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -12,7 +18,69 @@ import numpy as np
 import app
 from scenes import make_scene, write_sequence
 
-FRAMES = 30
+ROOM_FRAMES = 45
+"""Room frames (of the scene's 90-frame walk, at twice the step): the section stays within about 4 minutes
+on a quiet 2-core machine."""
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _command(seq_dir: Path, out: Path, segmenter: str) -> tuple[dict, float, float]:
+    """(summary, wall seconds, peak RSS in MiB) of one ``app.py process`` in a fresh Python."""
+    cmd = [sys.executable, str(ROOT / "app.py"), "process", str(seq_dir), "--out", str(out), "--segmenter",
+           segmenter, "--checkpoint-every", "0"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode(errors="replace")
+    proc.stderr.close()
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"process --segmenter {segmenter} failed: {err[-500:]}")
+    return json.loads((out / "summary.json").read_text()), wall, usage.ru_maxrss / 1024
+
+
+def _room_rows(tmp: Path) -> list[dict]:
+    write_sequence(make_scene("room", noise=True, frames=ROOM_FRAMES), tmp / "room")
+    runs = {}
+    loads = []
+    for seg in ("none", "labels", "onnx"):
+        loads.append(os.getloadavg()[0])
+        runs[seg] = _command(tmp / "room", tmp / f"out_{seg}", seg)
+    load = f"load average {', '.join(f'{x:.1f}' for x in loads)} before each command, {os.cpu_count()} CPUs"
+    per = {seg: 1e3 * s["timings_s"]["fusion"] / s["frames"]["used"] for seg, (s, _, _) in runs.items()}
+    n = runs["none"][0]["frames"]["used"]
+    rows = [{"name": "room: fusion per frame, --segmenter none (Open3D's integrate)", "value": per["none"],
+             "unit": "ms", "note": f"{n} frames 640x480, 1 cm, the room scene's walk at every 2nd frame; {load}"}]
+    for seg, target in (("labels", 1.25), ("onnx", 1.5)):
+        ratio = per[seg] / per["none"]
+        rows.append({"name": f"room: fusion per frame, {seg}", "value": per[seg], "unit": "ms",
+                     "note": f"{ratio:.2f}x none (target <= {target}x)"})
+        rows.append({"name": f"room: fusion {seg} / none", "value": ratio, "unit": "x", "target": f"<= {target}",
+                     "ok": ratio <= target, "note": "the same run"})
+    s, wall, _ = runs["onnx"]
+    rows.append({"name": "room: segmentation per frame (bundled models)", "value":
+                 1e3 * s["timings_s"]["segmentation"] / s["frames"]["used"], "unit": "ms",
+                 "note": "overlapped with fusion (a worker thread segments frame i+1 while frame i is fused)"})
+    for seg in ("none", "labels", "onnx"):
+        s, wall, peak = runs[seg]
+        size = (tmp / f"out_{seg}" / "map.npz").stat().st_size / 2 ** 20
+        rows.append({"name": f"room: export, {seg}", "value": s["timings_s"]["export"], "unit": "s",
+                     "target": "<= 4", "ok": s["timings_s"]["export"] <= 4,
+                     "note": "two PLYs, map.npz, summary, render.png"})
+        rows.append({"name": f"room: map.npz, {seg}", "value": size, "unit": "MiB", "target": "<= 120",
+                     "ok": size <= 120, "note": f"{s['voxels']['allocated']:,} voxels allocated"})
+        rows.append({"name": f"room: peak memory, {seg}", "value": peak / 1024, "unit": "GiB", "target": "<= 2",
+                     "ok": peak <= 2048, "note": "max RSS of the whole command"})
+        fps = s["frames"]["used"] / wall
+        rows.append({"name": f"room: end to end, {seg}", "value": fps, "unit": "fps",
+                     **({"target": ">= 8", "ok": fps >= 8} if seg == "onnx" else {}),
+                     "note": f"whole command {wall:.1f} s incl. start-up, numba's first call and export"})
+        if s["label_accuracy"] is not None and seg != "none":
+            target = {"labels": 99.0, "onnx": 92.9}[seg]
+            acc = 100 * s["label_accuracy"]
+            rows.append({"name": f"room: label accuracy per vertex, {seg}", "value": acc, "unit": "%",
+                         "target": f">= {target}", "ok": acc >= target, "note": "against the labels/ images"})
+    return rows
 
 
 def _process(seq_dir: Path, out: Path, *extra: str) -> dict:
@@ -26,18 +94,7 @@ def run() -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        write_sequence(make_scene("room", noise=True, frames=FRAMES), tmp / "room")
-        t0 = time.perf_counter()
-        s = _process(tmp / "room", tmp / "out", "--segmenter", "onnx")
-        wall = time.perf_counter() - t0
-        t = s["timings_s"]
-        n = s["frames"]["used"]
-        loop = t["io"] + t["segmentation"] + t["fusion"]
-        rows.append({"name": f"process room 640x480 onnx ({n} frames)", "value": n / loop, "unit": "fps",
-                     "note": f"wall {wall:.1f} s incl. start-up and export {t['export']:.1f} s"})
-        for part in ("segmentation", "fusion", "io"):
-            rows.append({"name": f"  {part} per frame", "value": 1e3 * t[part] / n, "unit": "ms",
-                         "note": f"{100 * t[part] / loop:.0f}% of the frame loop"})
+        rows += _room_rows(tmp)
         seq = make_scene("room", noise=False, frames=180, width=320, height=240)
         write_sequence(seq, tmp / "room_unposed")
         (tmp / "room_unposed" / "poses.txt").unlink()

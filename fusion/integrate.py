@@ -11,6 +11,11 @@ per frame. Work is proportional to the sampled pixels and the voxels they reach,
 voxels. The default pixel stride keeps the samples at most half a voxel apart on the nearest surfaces, so
 every voxel the surface crosses still gets evidence; fewer pixels per voxel average less within a frame, so
 against label noise that is independent from pixel to pixel, ``pixel_stride=1`` is more robust (and slower).
+
+On CPU maps the per-voxel part (grouping the samples by voxel, the mean evidence, eq. 4 with the cap, the
+voxels' majority instance) runs compiled (``fusion.kernels``, numba), reading and writing each observed
+voxel's k values once, in memory order; ``semantic_update_numpy`` is the reference it is tested against
+and the path for other devices.
 """
 from __future__ import annotations
 
