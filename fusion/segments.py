@@ -276,12 +276,11 @@ def voxel_segments(smap: "SemanticMap") -> tuple[np.ndarray, np.ndarray, np.ndar
     per = smap.voxels_per_block
     flat = (buf[:, None] * per + np.arange(per)).ravel()
     seg = smap.read_attribute("segment", flat)[:, 0].astype(np.int64)
-    weight = smap.read_attribute("weight", flat)[:, 0]
-    keep = (seg > 0) & (weight > 0)
-    idx = np.arange(per)
+    keep = np.flatnonzero((seg > 0) & (smap.read_attribute("weight", flat)[:, 0] > 0))
+    block, idx = np.divmod(keep, per)  # coordinates of the kept voxels only (most allocated ones are empty)
     local = np.stack([idx % res, idx // res % res, idx // (res * res)], axis=1)
-    voxels = (keys[:, None, :].astype(np.int64) * res + local).reshape(-1, 3)
-    return smap.segments.resolve(seg[keep]), flat[keep], voxels[keep]
+    voxels = keys[block].astype(np.int64) * res + local
+    return smap.segments.resolve(seg[keep]), flat[keep], voxels
 
 
 def voxel_beliefs(smap: "SemanticMap", seg: np.ndarray, flat: np.ndarray, voxels: np.ndarray) -> np.ndarray:
