@@ -4,10 +4,10 @@
 (negative: none). The numpy reference then sorts the samples by voxel, averages their evidence per voxel and
 reads, updates and writes each voxel's k beta values in separate passes (``fusion.integrate.
 semantic_update_numpy``, through ``inference.dirichlet.add_class_shares`` / ``add_vision_evidence``). These
-kernels do the same in two passes over the samples and one over the voxels, without sorting: a voxel's
-samples are grouped through a scratch table over the frame's blocks (``block_slot`` maps a grid block to its
-place among the frame's blocks), and each observed voxel's k values are read and written once, in place in
-the grid's own memory. Per voxel v with samples S_v (seed paper eq. 4 and the preset's cap, as
+kernels do the same without sorting: the samples are grouped by a counting sort in two levels (by the
+frame's block, ``block_slot`` numbering the frame's blocks in buffer order, then by voxel within the block),
+and each observed voxel's k values are read and written once, in memory order, in place in the grid's own
+memory; the voxel's majority instance (the segments' input) comes from the same grouping. Per voxel v with samples S_v (seed paper eq. 4 and the preset's cap, as
 ``inference.dirichlet.add_vision_evidence`` documents it):
 
     e_v = mean over s in S_v of the sample's evidence (one-hot label or normalised probabilities)
