@@ -246,7 +246,15 @@ def integrate_instances(smap: "SemanticMap", rows: np.ndarray, instance: np.ndar
     vrow, vinst = keys // 65536, keys % 65536
     order = np.lexsort((-counts, vrow))
     first = order[np.r_[True, vrow[order][1:] != vrow[order][:-1]]]
-    vrow, vinst = vrow[first], vinst[first]
+    return fuse_majority(smap, vrow[first], vinst[first])
+
+
+def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray) -> int:
+    """Fuse the frame's instance ``vinst`` (> 0) that most samples of each voxel (grid rows ``vrow``, no
+    repeats, any order) carry into the voxels' segments (``Segments.associate``, ``fuse_label``); returns
+    the voxels relabelled."""
+    if not len(vrow):
+        return 0
     stored = smap.read_attribute("segment", vrow)
     table = smap.segments
     current = table.resolve(stored[:, 0].astype(np.int64))
@@ -268,12 +276,11 @@ def voxel_segments(smap: "SemanticMap") -> tuple[np.ndarray, np.ndarray, np.ndar
     per = smap.voxels_per_block
     flat = (buf[:, None] * per + np.arange(per)).ravel()
     seg = smap.read_attribute("segment", flat)[:, 0].astype(np.int64)
-    weight = smap.read_attribute("weight", flat)[:, 0]
-    keep = (seg > 0) & (weight > 0)
-    idx = np.arange(per)
+    keep = np.flatnonzero((seg > 0) & (smap.read_attribute("weight", flat)[:, 0] > 0))
+    block, idx = np.divmod(keep, per)  # coordinates of the kept voxels only (most allocated ones are empty)
     local = np.stack([idx % res, idx // res % res, idx // (res * res)], axis=1)
-    voxels = (keys[:, None, :].astype(np.int64) * res + local).reshape(-1, 3)
-    return smap.segments.resolve(seg[keep]), flat[keep], voxels[keep]
+    voxels = keys[block].astype(np.int64) * res + local
+    return smap.segments.resolve(seg[keep]), flat[keep], voxels
 
 
 def voxel_beliefs(smap: "SemanticMap", seg: np.ndarray, flat: np.ndarray, voxels: np.ndarray) -> np.ndarray:
