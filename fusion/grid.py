@@ -194,6 +194,10 @@ class SemanticMap:
             beta[np.flatnonzero(~has)] = self.initial_beta
         return beta, has
 
+    def has_class_evidence(self) -> bool:
+        """Whether any voxel holds class evidence (a stored beta; a map fused without a segmenter has none)."""
+        return bool((self._rows("beta")[:, 0] > 0).any())
+
     # -- sizes ----------------------------------------------------------------------------------------------
 
     @property

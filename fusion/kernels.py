@@ -210,3 +210,69 @@ def update_probs(beta, rows, probs, pixel_of, instance, block_slot, r3, initial,
         if instance.shape[0]:
             inst[i] = _majority(members, a, b, instance)
     return vrows, inst, used
+
+
+@njit(cache=True, nogil=True)
+def point_beliefs(beta, segment, parent, flat, factors, initial, evidence_floor):  # pragma: no cover - compiled
+    """The point query's vision part (``fusion.query._corner_beliefs`` without touch evidence) in one pass:
+    for points with corner rows ``flat`` (n, 8) (-1: not allocated) and per-axis trilinear factors
+    (n, 8, 3), read from the grid's ``beta`` (rows, k) and ``segment`` (rows, 2) in place. Returns (class
+    probabilities (n, k) float64, observed (n,), the root segment (resolved through ``parent``) of the nearest
+    corner that has one (n,), 0 if none).
+
+    Per corner c: trilinear weight t_c, beta_c (``initial`` where it has no evidence), has_c. A point with
+    any evidence weighs its corners by max(t_c, evidence_floor) * has_c * sum(beta_c), one without by t_c;
+    the weights are renormalised and probs = sum_c w_c beta_c / sum(beta_c), as the numpy reference does (its
+    float32 row sums are BLAS's or numpy's pairwise ones, these sequential: results agree to float32
+    rounding)."""
+    n = flat.shape[0]
+    k = beta.shape[1]
+    probs = np.zeros((n, k))
+    observed = np.zeros(n, dtype=np.bool_)
+    nearest = np.zeros(n, dtype=np.int64)
+    t = np.empty(8)
+    total = np.empty(8, dtype=np.float32)
+    has = np.empty(8, dtype=np.bool_)
+    init_total = np.float32(0.0)
+    for c in range(k):
+        init_total += initial[c]
+    for i in range(n):
+        any_has = False
+        best, best_score = 0, -1.0
+        for c in range(8):
+            t[c] = factors[i, c, 0] * factors[i, c, 1] * factors[i, c, 2]
+            f = flat[i, c]
+            s = 0
+            has[c] = False
+            if f >= 0:
+                has[c] = beta[f, 0] > 0
+                s = np.int64(segment[f, 0])
+                while parent[s] != s:
+                    s = parent[s]
+            if has[c]:
+                acc = np.float32(0.0)
+                for j in range(k):
+                    acc += beta[f, j]
+                total[c] = acc
+                any_has = True
+            else:
+                total[c] = init_total
+            score = t[c] + (1.0 if s > 0 else 0.0)
+            if score > best_score:
+                best, best_score = s, score
+        nearest[i] = best
+        observed[i] = any_has
+        wsum = 0.0
+        for c in range(8):
+            if any_has:
+                t[c] = max(t[c], evidence_floor) * total[c] if has[c] else 0.0
+            wsum += t[c]
+        for c in range(8):
+            w = t[c] / wsum
+            if w == 0.0:
+                continue
+            f = flat[i, c]
+            for j in range(k):
+                b = beta[f, j] if has[c] else initial[j]
+                probs[i, j] += w * (b / total[c])
+    return probs, observed, nearest

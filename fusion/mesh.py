@@ -104,11 +104,12 @@ def vertex_query(smap: "SemanticMap", vertices: np.ndarray, normals: np.ndarray 
     of ``NORMAL_REACH`` steps along its normal that has some. Depth noise puts a pixel's surface point, which
     receives its evidence, a voxel or two off the fused surface along the view, outside the vertex's cell:
     the cone scene mapped at 1 cm (12 frames, 160x120) had 13% of its vertices without evidence in their own
-    cell, 4% after the steps."""
+    cell, 4% after the steps. Vertices with evidence in their cell take no steps, and none does when the map holds
+no class evidence at all (the steps could find none)."""
     from fusion.query import QueryResult
 
     q = smap.query(vertices.astype(np.float64))
-    if normals is None:
+    if normals is None or q.observed.all() or not smap.has_class_evidence():
         return q
     fields = {name: getattr(q, name).copy() for name in QueryResult.__dataclass_fields__}
     for step in NORMAL_REACH:

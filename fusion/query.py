@@ -22,6 +22,11 @@ from inference.dirichlet import class_probabilities, entropy
 from inference.normal_gamma import friction_mean, friction_variance
 from fusion.inputs import as_points
 
+try:
+    from fusion import kernels
+except ImportError:  # pragma: no cover - numba is a dependency; without it the numpy reference runs
+    kernels = None
+
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
 
@@ -103,10 +108,16 @@ def point_report(smap: "SemanticMap", point: Any) -> dict:
             "probabilities": {n: num(p) for n, p in zip(names, r.probs[0])}}
 
 
-def query(smap: "SemanticMap", points: Any) -> QueryResult:
-    """Class probabilities, most likely class, confidence, entropy, friction mean and std at points (n, 3)."""
+def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResult:
+    """Class probabilities, most likely class, confidence, entropy, friction mean and std at points (n, 3).
+
+    On a CPU map that no drag has touched the vision part runs compiled (``fusion.kernels.point_beliefs``,
+    one pass over each point's 8 voxels, about 8x faster than numpy on a room mesh's million vertices);
+    points near probed voxels, touched maps and other devices take the numpy reference, which
+    ``compiled=False`` forces. Both agree to float32 rounding (tested)."""
     points = as_points(points)
-    parts = [_query_chunk(smap, points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)]
+    chunk = _query_chunk_compiled if compiled and _compiles(smap) else _query_chunk
+    parts = [chunk(smap, points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)]
     if not parts:
         parts = [_query_chunk(smap, points)]
     return QueryResult(*(np.concatenate(arrays) for arrays in zip(*(
@@ -202,3 +213,33 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
     return QueryResult(probs, label, probs[np.arange(n), label], entropy(probs).astype(np.float32),
                        mean.astype(np.float32), np.sqrt(var).astype(np.float32), observed,
                        corner_seg[np.arange(n), nearest])
+
+
+def _compiles(smap: "SemanticMap") -> bool:
+    """Whether ``query`` can take the compiled path: numba present, a CPU map, no drag recorded (touch
+    evidence reaches whole surfaces, so the vision beliefs alone are the answer only without drags)."""
+    return kernels is not None and smap.on_cpu and not len(smap.segments.drag_segment)
+
+
+def _query_chunk_compiled(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
+    """``_query_chunk`` by ``fusion.kernels.point_beliefs``; points with a probed corner voxel (their friction
+    is the 8k-component mixture) are answered by ``_query_chunk``."""
+    n = len(points)
+    voxels, flat, factors = cells(smap, points)
+    probs, observed, segment = kernels.point_beliefs(
+        smap.attribute_view("beta"), smap.attribute_view("segment"), smap.segments.parent, flat,
+        np.ascontiguousarray(factors), smap.initial_beta, EVIDENCE_FLOOR)
+    prior = tuple(x.astype(np.float64) for x in smap.ng_prior)
+    mean = friction_mean(probs, prior[0])
+    var = friction_variance(probs, *prior)
+    probs = probs.astype(np.float32)
+    label = probs.argmax(axis=1)
+    out = QueryResult(probs, label, probs[np.arange(n), label], entropy(probs).astype(np.float32),
+                      mean.astype(np.float32), np.sqrt(var).astype(np.float32), observed, segment)
+    touched = smap.ng.own(flat.reshape(-1), voxels.reshape(-1, 3)).reshape(n, 8).any(axis=1)
+    if touched.any():
+        t = np.flatnonzero(touched)
+        ref = _query_chunk(smap, points[t])
+        for name in QueryResult.__dataclass_fields__:
+            getattr(out, name)[t] = getattr(ref, name)
+    return out

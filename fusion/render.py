@@ -34,9 +34,10 @@ FRAME_MARGIN = 1.06
 Z_UP_EYE = (0.8, -1.0, 0.9)
 """Direction from the mesh to the eye of the view of a z-up world without cameras (a three-quarter view from
 above)."""
-PICTURE_VERTICES = 200_000
+PICTURE_VERTICES = 100_000
 """Meshes with more vertices are clustered down to about this many before they are drawn (``cluster``): a
-640-pixel panel shows no more, and the room at 1 cm (1.06 M vertices) took 20 s to draw in full here."""
+470x494-pixel view shows no more (about two pixels a triangle); the room at 1 cm (1.06 M vertices) took 20 s
+to draw in full here, its three panels 4.3 s at 200k vertices and 3.6 s at 100k (pyvista's import apart)."""
 BACKGROUND = (255, 255, 255)
 TEXT = (25, 25, 25)
 LEGEND_FILL = (242, 242, 242)
@@ -282,12 +283,14 @@ def cluster(vertices: np.ndarray, triangles: np.ndarray,
     return first, tri[keep]
 
 
-def _render_view(pv, panel: Panel, size: tuple[int, int], view: View) -> np.ndarray:
-    """(h, w, 3) uint8 off-screen render of the panel's mesh and markers from ``view``."""
+def _render_view(pv, panel: Panel, reduced: tuple[np.ndarray, np.ndarray], size: tuple[int, int],
+                 view: View) -> np.ndarray:
+    """(h, w, 3) uint8 off-screen render of the panel's mesh, reduced to ``reduced`` (``cluster``'s kept
+    vertices and triangles), and its markers from ``view``."""
     plotter = pv.Plotter(off_screen=True, window_size=size, border=False)
     plotter.set_background(BACKGROUND)
-    if len(panel.triangles):
-        kept, triangles = cluster(np.asarray(panel.vertices), np.asarray(panel.triangles))
+    kept, triangles = reduced
+    if len(triangles):
         plotter.add_mesh(to_polydata(panel.vertices[kept], triangles, panel.colors[kept]), scalars="rgb", rgb=True,
                          smooth_shading=False, lighting=True)
     if panel.markers is not None and len(panel.markers):
@@ -307,17 +310,27 @@ def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, 
 
     Every panel is seen from one view: from ``cameras`` ((N, 4, 4) camera-to-world poses of the recording,
     ``view_from_cameras``) when given and not empty, else ``view_from_mesh`` of all the panels' meshes; either
-    frames the vertices and markers of all panels in the narrowest panel's view. Each panel is ``panel_size``
-    (width, height) pixels, laid out as ``panel_boxes`` says."""
+    frames the drawn vertices (``cluster``'s) and markers of all panels in the narrowest panel's view. Each
+    panel is ``panel_size`` (width, height) pixels, laid out as ``panel_boxes`` says. Panels that share one
+    mesh's vertex and triangle arrays (the same surface coloured differently) share its reduction and count
+    once in the framing."""
     from PIL import Image
 
     pv = _pyvista()
     path = Path(path)
     boxes = [panel_boxes(p, panel_size) for p in panels]
     aspect = min((v.x1 - v.x0) / (v.y1 - v.y0) for v, _ in boxes)
-    offsets = np.cumsum([0] + [len(p.vertices) for p in panels])
-    triangles = np.concatenate([np.reshape(p.triangles, (-1, 3)) + o for p, o in zip(panels, offsets)])
-    points = np.concatenate([np.reshape(p.vertices, (-1, 3)) for p in panels]
+    meshes: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for p in panels:
+        key = (id(p.vertices), id(p.triangles))
+        if key not in meshes:
+            v, t = np.asarray(p.vertices).reshape(-1, 3), np.asarray(p.triangles).reshape(-1, 3)
+            meshes[key] = (v, *(cluster(v, t) if len(t) else (np.arange(len(v)), t)))
+    reduced = [meshes[(id(p.vertices), id(p.triangles))][1:] for p in panels]
+    drawn = [(v[kept], t) for v, kept, t in meshes.values()]
+    offsets = np.cumsum([0] + [len(v) for v, _ in drawn])
+    triangles = np.concatenate([t + o for (_, t), o in zip(drawn, offsets)])
+    points = np.concatenate([v for v, _ in drawn]
                             + [np.reshape(p.markers, (-1, 3)) for p in panels if p.markers is not None])
     if not len(points):
         points = np.zeros((1, 3))
@@ -328,7 +341,7 @@ def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, 
     canvas = Image.new("RGB", (panel_size[0] * len(panels), panel_size[1]), BACKGROUND)
     for i, (panel, (box, strip)) in enumerate(zip(panels, boxes)):
         x = i * panel_size[0]
-        image = _render_view(pv, panel, (box.x1 - box.x0, box.y1 - box.y0), view)
+        image = _render_view(pv, panel, reduced[i], (box.x1 - box.x0, box.y1 - box.y0), view)
         canvas.paste(Image.fromarray(image), (x + box.x0, box.y0))
         _draw_labels(canvas, panel, strip, x, panel_size[0])
     tmp = path.with_name(f".{path.name}.tmp.png")

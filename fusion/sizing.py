@@ -2,8 +2,11 @@
 
 Open3D grows a ``VoxelBlockGrid`` by rehashing to twice the capacity, which copies every attribute array: at
 1 cm in a 4 m room each growth step took 4-5 s (measured), longer than the frames around it. Counting the
-blocks that the depth of a sample of frames falls in (with one block of margin for the truncation band)
-gives a capacity that rarely needs to grow.
+blocks that the truncation band of a sample of frames falls in gives a capacity that rarely needs to grow.
+The blocks Open3D allocates for a pixel lie along its ray within ``sdf_trunc`` of its depth; the estimate counts
+the blocks of the two ends of that band and of the surface point, for every ``pixel_step``-th pixel. The room
+at 1 cm (45 frames, 640x480) allocated 18,313 blocks; this estimate gave 21,730 (it was 34,139 when every
+surface block was dilated to its 26 neighbours: 1.5 GB of grid where 1.0 GB serves).
 """
 from __future__ import annotations
 
@@ -24,25 +27,22 @@ TRACKED_ROOM = 4
 
 
 def estimate_block_count(views: Iterable[tuple[np.ndarray, np.ndarray]], K: np.ndarray, voxel_size: float,
-                         block_resolution: int, depth_max: float, pixel_step: int = 8) -> int:
-    """Blocks touched by the surfaces in ``views`` ((depth (H, W) metres, T_wc) pairs), dilated by one block,
-    times ``MARGIN``."""
+                         block_resolution: int, depth_max: float, sdf_trunc: float, pixel_step: int = 4) -> int:
+    """Blocks of the truncation bands of ``views`` ((depth (H, W) metres, T_wc) pairs): those holding each
+    sampled pixel's surface point and the two ends of its band along the ray, times ``MARGIN``."""
     block = voxel_size * block_resolution
     keys = []
     for depth, T in views:
         d = depth[::pixel_step, ::pixel_step]
         v, u = np.nonzero((d > 0) & (d <= depth_max))
         z = d[v, u].astype(np.float64)
-        x = (u * pixel_step - K[0, 2]) / K[0, 0] * z
-        y = (v * pixel_step - K[1, 2]) / K[1, 1] * z
-        pts = np.stack([x, y, z], axis=1) @ T[:3, :3].T + T[:3, 3]
-        keys.append(np.floor(pts / block).astype(np.int64))
+        ray = np.stack([(u * pixel_step - K[0, 2]) / K[0, 0], (v * pixel_step - K[1, 2]) / K[1, 1],
+                        np.ones_like(z)], axis=1) @ T[:3, :3].T
+        for t in (z - sdf_trunc, z, z + sdf_trunc):
+            keys.append(np.floor((ray * t[:, None] + T[:3, 3]) / block).astype(np.int64))
     if not keys:
         return 1
-    base = np.unique(np.concatenate(keys), axis=0)
-    offsets = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
-    dilated = np.unique((base[:, None, :] + offsets[None]).reshape(-1, 3), axis=0)
-    return max(int(len(dilated) * MARGIN), 1)
+    return max(int(len(np.unique(np.concatenate(keys), axis=0)) * MARGIN), 1)
 
 
 def presize(seq: Any, settings: MapSettings, tracked: bool) -> int:
@@ -61,5 +61,5 @@ def presize(seq: Any, settings: MapSettings, tracked: bool) -> int:
             continue
         views.append((f.depth, np.eye(4) if tracked else f.pose))
     estimate = estimate_block_count(views, seq.intrinsics.matrix(), settings.voxel_size,
-                                    settings.block_resolution, settings.depth_max)
+                                    settings.block_resolution, settings.depth_max, settings.sdf_trunc)
     return max(estimate * (TRACKED_ROOM if tracked else 1), DEFAULT_BLOCK_COUNT)

@@ -60,3 +60,62 @@ def test_compiled_update_equals_the_numpy_reference_on_random_frames(monkeypatch
     np.testing.assert_allclose(fast["beta"], ref["beta"], rtol=2e-6, atol=1e-30)
     np.testing.assert_array_equal(fast["segment"], ref["segment"])
     np.testing.assert_array_equal(fast["tsdf"], ref["tsdf"])
+
+
+# -- the point query (fusion.kernels.point_beliefs against fusion.query's numpy reference) -----------------
+
+@pytest.fixture(scope="module")
+def cone_map(cone_small):
+    from fusion.pipeline import map_sequence
+
+    return map_sequence(cone_small, segmenter="labels").map
+
+
+def same_beliefs(a, b, labels_a, labels_b, probs_b) -> None:
+    """Equal up to float32 rounding: labels equal except at the reference's ties (top two within 1e-6)."""
+    top = np.sort(probs_b, axis=1)
+    tie = top[:, -1] - top[:, -2] <= 1e-6
+    assert np.array_equal(labels_a[~tie], labels_b[~tie])
+    for name in a:
+        np.testing.assert_allclose(a[name], b[name], rtol=0, atol=2e-6, err_msg=name)
+
+
+def test_compiled_query_equals_the_numpy_reference_at_vertices_and_around_them(cone_map):
+    from fusion import query as Q
+
+    assert Q._compiles(cone_map)
+    v = cone_map.extract_mesh().vertices.astype(np.float64)
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([v, v[:3000] + rng.normal(0, 0.03, (3000, 3)), rng.uniform(-1, 1, (500, 3))])
+    a, b = Q.query(cone_map, pts), Q.query(cone_map, pts, compiled=False)
+    assert np.array_equal(a.observed, b.observed) and a.observed.any() and not a.observed.all()
+    assert np.array_equal(a.segment, b.segment) and (a.segment > 0).any()
+    fields = ("probs", "confidence", "entropy", "friction_mean", "friction_std")
+    same_beliefs({f: getattr(a, f) for f in fields}, {f: getattr(b, f) for f in fields}, a.label, b.label, b.probs)
+
+
+def test_mesh_semantics_are_those_of_the_numpy_query(cone_map, monkeypatch):
+    from fusion import query as Q
+    from helpers import canonical
+
+    _, _, fast, _ = canonical(cone_map.extract_mesh())
+    monkeypatch.setattr(Q, "kernels", None)
+    _, _, ref, _ = canonical(cone_map.extract_mesh())
+    assert np.array_equal(fast["segment"], ref["segment"])
+    assert np.array_equal(fast["label"] == 255, ref["label"] == 255)
+    probs = Q.query(cone_map, canonical(cone_map.extract_mesh())[0].astype(np.float64)).probs
+    fields = ("confidence", "friction_mean", "friction_std", "entropy")
+    same_beliefs({f: fast[f] for f in fields}, {f: ref[f] for f in fields}, fast["label"], ref["label"], probs)
+
+
+def test_a_map_without_class_evidence_queries_its_vertices_once(cone_small, monkeypatch):
+    from fusion.inputs import UNKNOWN_LABEL
+    from fusion.pipeline import map_sequence
+
+    smap = map_sequence(cone_small, segmenter="none").map
+    calls = []
+    query = smap.query
+    monkeypatch.setattr(smap, "query", lambda p: calls.append(len(p)) or query(p))
+    mesh = smap.extract_mesh()
+    assert len(calls) == 1 and calls[0] == len(mesh.vertices) > 0
+    assert (mesh.properties["label"] == UNKNOWN_LABEL).all()
