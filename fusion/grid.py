@@ -41,6 +41,9 @@ DEFAULT_BLOCK_COUNT = 1024
 FIRST_FRAME_ROOM = 8
 """An empty map makes room for this many times the blocks of its first frame (a room-sized recording at 1 cm
 touches 4-5 times its first frame's blocks)."""
+GROWTH = 1.5
+"""A full grid grows to this many times its capacity (or to what the frame needs, if more): growing holds the old
+and the new grid at once, 2.5 times the old one's memory where doubling held 3 times."""
 BETA_FLOOR = float(np.finfo(np.float32).tiny)
 """Smallest stored Dirichlet parameter (float32's smallest normal number)."""
 
@@ -229,14 +232,14 @@ class SemanticMap:
     def make_room(self, new_blocks: int) -> None:
         """Make sure ``new_blocks`` more blocks fit before a frame allocates them. An empty map sizes itself
         to at least ``FIRST_FRAME_ROOM`` times its first frame's blocks (the fixed initial capacity says
-        nothing of a recording's extent; growing an empty grid copies nothing); later the capacity doubles,
-        by ``reserve``, so Open3D never rehashes mid-frame."""
+        nothing of a recording's extent; growing an empty grid copies nothing); later the capacity grows
+        ``GROWTH``-fold through ``reserve``, so Open3D never rehashes mid-frame."""
         if self.block_count() == 0:
             self.reserve(FIRST_FRAME_ROOM * int(new_blocks))
             return
         need = self.block_count() + int(new_blocks)
         if need > self.capacity():
-            self.reserve(max(need, 2 * self.capacity()))
+            self.reserve(max(need, int(GROWTH * self.capacity())))
 
     def reserve(self, blocks: int) -> None:
         """Grow the capacity to at least ``blocks``, keeping every block and attribute. On the CPU the grid is
