@@ -112,7 +112,8 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     """Class probabilities, most likely class, confidence, entropy, friction mean and std at points (n, 3).
 
     On a CPU map that no drag has touched the vision part runs compiled (``fusion.kernels.point_beliefs``,
-    one pass over each point's 8 voxels, about 8x faster than numpy on a room mesh's million vertices);
+    one pass over each point's 8 voxels; on a room mesh's million vertices the whole query took 7-9 s, the
+    numpy reference 12-13 s, most of what is left finding the corner voxels' rows in Open3D's hash map);
     points near probed voxels, touched maps and other devices take the numpy reference, which
     ``compiled=False`` forces. Both agree to float32 rounding (tested)."""
     points = as_points(points)
