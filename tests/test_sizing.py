@@ -1,5 +1,6 @@
-"""Pre-sizing the grid (``fusion.sizing``): the capacity holds every block Open3D allocates for the recording,
-without the 26-neighbour dilation's near doubling."""
+"""Sizing the grid: the pre-sized capacity (``fusion.sizing``) holds every block Open3D allocates for the
+recording, without the 26-neighbour dilation's near doubling; a full grid grows 1.5-fold
+(``fusion.grid.GROWTH``)."""
 from __future__ import annotations
 
 import numpy as np
@@ -31,3 +32,18 @@ def test_presized_capacity_holds_the_rooms_blocks_with_little_to_spare():
     used = allocated_blocks(seq, s)
     capacity = presize(seq, s, False)
     assert used <= capacity <= 1.5 * used
+
+
+def test_a_full_map_grows_by_half_its_capacity_keeping_its_blocks():
+    from fusion import SemanticMap
+    from inference.library import default_library
+
+    seq = make_scene("cone", noise=False, frames=1, width=80, height=60)
+    f = seq.frames[0]
+    m = SemanticMap(default_library(), voxel_size=0.02)
+    m.integrate(f.depth, f.color, None, seq.intrinsics, f.pose)
+    used, capacity = m.block_count(), m.capacity()
+    keys = {tuple(k) for k in m.active_blocks()[0]}
+    m.make_room(capacity - used + 1)
+    assert m.capacity() == int(1.5 * capacity)
+    assert {tuple(k) for k in m.active_blocks()[0]} == keys
