@@ -1,5 +1,7 @@
 """Segmentation: speed of each model and of the whole pipeline, model sizes, held-out mIoU, camouflage.
 
+Per scene (each named scene and unseen random rooms): mIoU with a camouflaged object scored as its look-alike,
+and the share of ground-truth objects one predicted mask matches at IoU >= 0.7 (what map segments need).
 Speeds are frames per second on a rendered frame of the ``room`` scene (so the mask count is realistic), with
 onnxruntime on 2 threads: the best of three rounds of the median of seven calls, the stages taking turns, so
 that a burst of other work on this shared 2-core machine does not decide a row. mIoU is over the pixels of non-camouflaged surfaces of ``random:SEED``
@@ -16,11 +18,15 @@ import numpy as np
 
 from scenes import NAMED_SCENES, make_scene
 from segmentation import Segmenter
-from segmentation.evaluation import camouflage_scores, heldout_scores
+from segmentation.evaluation import MATCH_IOU, camouflage_scores, heldout_scores, scene_scores
 
 SIZES = ((320, 240), (640, 480))
 PIPELINE_FPS_TARGET = 10.0
 MODEL_MB_TARGET = 10.0
+NAMED_MIOU_TARGET = 0.85
+MATCHED_TARGET = 0.8
+HELDOUT_ROOMS = tuple(f"random-room:{s}" for s in range(90001, 90005))
+"""Indoor rooms the models never saw (training draws its rooms from ``scenes.training_frames``)."""
 
 
 def _seconds(stages: dict[str, Callable[[], object]], rounds: int = 3, calls: int = 7) -> dict[str, float]:
@@ -60,6 +66,64 @@ def _speed_rows(seg: Segmenter) -> list[dict]:
     return rows
 
 
+def _scene_rows(seg: Segmenter) -> list[dict]:
+    """mIoU (alone and with mask averaging) and instance matching on each named scene and on unseen rooms,
+    8 frames of each at 320x240, a camouflaged object scored as the material it imitates."""
+    rows = []
+    for scene in (*NAMED_SCENES, *HELDOUT_ROOMS):
+        sc = scene_scores(seg, scene)
+        named = scene in NAMED_SCENES
+        note = f"{sc.frames} frames 320x240, camouflage scored as its look-alike"
+        rows.append({"name": f"mIoU {scene} segformer only", "value": sc.miou_segformer, "unit": "", "note": note})
+        row = {"name": f"mIoU {scene} with mask averaging", "value": sc.miou_fused, "unit": "", "note": note}
+        if named:
+            row.update(target=f">= {NAMED_MIOU_TARGET:g}", ok=bool(sc.miou_fused >= NAMED_MIOU_TARGET))
+        rows.append(row)
+        m = sc.instances
+        row = {"name": f"objects matched by a mask at IoU >= {MATCH_IOU:g}, {scene}", "value": m.matched_share,
+               "unit": "", "note": f"{m.matched}/{m.objects} objects (of >= 100 px, per frame); "
+                                   f"{m.shared_share:.0%} share a mask with another object"}
+        if named:
+            row.update(target=f">= {MATCHED_TARGET:g}", ok=bool(m.matched_share >= MATCHED_TARGET))
+        rows.append(row)
+    return rows
+
+
+def _real_architecture_rows() -> list[dict]:
+    """Speed of the real architectures with random weights, exported as users export them: a SegFormer
+    mit-b0 (transformers' default configuration) with the 57 DMS classes, run at the image's size, and a
+    YOLOv8-s-seg when ultralytics is installed (it is not a project dependency: AGPL)."""
+    import importlib.util
+    import tempfile
+
+    if importlib.util.find_spec("torch") is None or importlib.util.find_spec("transformers") is None:
+        return [{"name": "real architectures", "value": "skipped", "unit": "",
+                 "note": "torch and transformers are not installed (the train extra)"}]
+    from transformers import SegformerConfig, SegformerForSemanticSegmentation
+
+    from segmentation.dms import DMS_NAMES
+    from segmentation.segformer import SegFormer
+    from segmentation.training.export_real import export_segformer
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        config = SegformerConfig(num_labels=len(DMS_NAMES), id2label=dict(enumerate(DMS_NAMES)),
+                                 label2id={n: i for i, n in enumerate(DMS_NAMES)})
+        SegformerForSemanticSegmentation(config).save_pretrained(f"{tmp}/b0")
+        export_segformer(f"{tmp}/b0", Path(tmp) / "b0.onnx")
+        model = SegFormer(Path(tmp) / "b0.onnx", threads=2)
+        mb = (Path(tmp) / "b0.onnx").stat().st_size / 2 ** 20
+        for w, h in SIZES:
+            img = make_scene("room", frames=1, width=w, height=h).frames[0].color
+            fps = 1.0 / _seconds({"b0": lambda img=img: model(img)}, rounds=2, calls=3)["b0"]
+            rows.append({"name": f"SegFormer mit-b0 (random weights) fps {w}x{h}", "value": fps, "unit": "fps",
+                         "note": f"{mb:.1f} MB, 57 DMS classes, run at the image's size, upsample and softmax"})
+    if importlib.util.find_spec("ultralytics") is None:
+        rows.append({"name": "YOLOv8-s-seg (random weights)", "value": "skipped", "unit": "",
+                     "note": "ultralytics is not installed (AGPL, not a project dependency)"})
+    return rows
+
+
 def run() -> list[dict]:
     seg = Segmenter.from_default(threads=2)
     rows = _speed_rows(seg)
@@ -80,6 +144,8 @@ def run() -> list[dict]:
     gain = scores.miou_fused - scores.miou_segformer
     rows.append({"name": "mIoU gain of mask averaging", "value": gain, "unit": "", "target": ">= 0",
                  "ok": bool(gain >= 0)})
+    rows += _scene_rows(seg)
+    rows += _real_architecture_rows()
     for scene in NAMED_SCENES:
         for c in camouflage_scores(seg, scene):
             rows.append({"name": f"camouflage {scene}: {c.name} as {c.looks_like}", "value": float(c.as_look),
