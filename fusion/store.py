@@ -3,7 +3,7 @@
 Contents (format ``touchmap-map``, version ``FORMAT_VERSION``; version 2 files, uncompressed float32, still
 load):
 - ``meta``: UTF-8 JSON bytes (format, version, settings, preset, library, frames integrated);
-- ``block_keys`` (n, 3) int32: the allocated blocks;
+- ``block_keys`` (n, 3) int32: the allocated blocks, in key order (so one map always gives one file);
 - per grid attribute NAME (``tsdf``, ``weight``, ``color``, ``beta`` and, with the dense layout, ``a``,
   ``kappa``, ``b``, ``gamma``): ``NAME_mask``, the bits (``np.packbits``, little bit order) of the n * res^3
   voxels, block by block in Open3D's local order, whose row is not all zeros, and ``NAME`` (m, channels),
@@ -71,6 +71,8 @@ def save_map(smap: SemanticMap, path: str | Path, *, exact: bool = False) -> Pat
     ``tsdf`` and ``color`` float32 (checkpoints), otherwise they are stored as float16 (see the module
     docstring)."""
     keys, buf = smap.active_blocks()
+    order = np.lexsort(keys.T[::-1])  # blocks in key order, not Open3D's hash order: one map, one file
+    keys, buf = keys[order], buf[order]
     arrays: dict[str, np.ndarray] = {"block_keys": keys.astype(np.int32)}
     for name in smap.channels:
         mask, rows = _used_rows(smap, name, buf)

@@ -119,14 +119,11 @@ def instance_matching(masks: np.ndarray, instances: np.ndarray, min_pixels: int 
 
 
 @dataclass(frozen=True)
-class HeldoutScores:
-    """Confusion matrices of the SegFormer-only and the mask-averaged predictions, the quality of the masks
-    (over all frames) and the frame count."""
+class PipelineConfusions:
+    """Confusion matrices of the SegFormer-only and the mask-averaged predictions, and their mIoUs."""
 
     segformer: np.ndarray
     fused: np.ndarray
-    masks: MaskQuality
-    frames: int
 
     @property
     def miou_segformer(self) -> float:
@@ -135,6 +132,14 @@ class HeldoutScores:
     @property
     def miou_fused(self) -> float:
         return mean_iou(self.fused)
+
+
+@dataclass(frozen=True)
+class HeldoutScores(PipelineConfusions):
+    """The confusions on held-out frames, the quality of the masks (over all frames) and the frame count."""
+
+    masks: MaskQuality
+    frames: int
 
 
 def camouflaged_ids(seq: Sequence) -> list[int]:
@@ -197,24 +202,13 @@ def camouflage_scores(segmenter: Segmenter, scene: str, frames: int = 3, width: 
 
 
 @dataclass(frozen=True)
-class SceneScores:
+class SceneScores(PipelineConfusions):
     """Scores of a segmenter on frames of one synthetic scene, a camouflaged object counted as the material
-    it imitates: confusion matrices of the SegFormer-only and the mask-averaged predictions and the mask
-    model's instance matching."""
+    it imitates: the pipeline's confusions and the mask model's instance matching."""
 
     scene: str
-    segformer: np.ndarray
-    fused: np.ndarray
     instances: InstanceMatching
     frames: int
-
-    @property
-    def miou_segformer(self) -> float:
-        return mean_iou(self.segformer)
-
-    @property
-    def miou_fused(self) -> float:
-        return mean_iou(self.fused)
 
 
 def apparent_labels(seq: Sequence, labels: np.ndarray, instances: np.ndarray) -> np.ndarray:
@@ -240,4 +234,4 @@ def scene_scores(segmenter: Segmenter, scene: str, frames: int = 8, width: int =
         seg_conf += confusion(parts.class_probs.argmax(axis=2), truth, k)
         fused_conf += confusion(parts.probs.argmax(axis=2), truth, k)
         matching += instance_matching(parts.instances.masks, frame.instances)
-    return SceneScores(scene, seg_conf, fused_conf, matching, len(seq.frames))
+    return SceneScores(seg_conf, fused_conf, scene=scene, instances=matching, frames=len(seq.frames))
