@@ -1,4 +1,14 @@
-"""Mask averaging, as the seed does it: one probability distribution per FastSAM region."""
+"""Mask averaging: one probability distribution per FastSAM region, as the seed does it, except where a region
+holds two materials.
+
+The seed averages SegFormer's distributions over each mask. A mask that spans two objects (a floor mask that
+takes in a mat lying on it) then gives the smaller one the larger one's class. ``class_regions`` splits a
+region by the per-pixel top class wherever a class holds at least ``MIN_CLASS_SHARE`` of the region; smaller
+shares are the classifier's scattered errors and are averaged away into the region's dominant class. The
+share was chosen on held-out random scenes and rooms (``random-room:70001-70006``, ``random:7001-7004``,
+6 frames each): mIoU 0.913 without averaging, 0.937 averaging whole masks, 0.953 with the split at 0.1
+(0.941 at 0.03, 0.947 at 0.2).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -16,6 +26,29 @@ def mask_regions(masks: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     for i in np.argsort(areas, kind="stable")[::-1]:
         regions[slices[i]][masks[i][slices[i]]] = i
     return regions
+
+
+MIN_CLASS_SHARE = 0.1
+"""A class that is the top class of at least this share of a region's pixels keeps a region of its own."""
+
+
+def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = MIN_CLASS_SHARE) -> np.ndarray:
+    """``regions`` (H×W, -1 = none) split by the per-pixel top class ``top`` (H×W, < k): pixels of a class that
+    holds at least ``share`` of their region form a region of their own, the others join the region's dominant
+    class. Returns H×W int32 region indices (-1 where ``regions`` is)."""
+    r, t = regions.ravel(), top.ravel().astype(np.int64)
+    n = int(r.max()) + 1
+    if n == 0:
+        return regions
+    inside = r >= 0
+    counts = np.bincount(r[inside] * k + t[inside], minlength=n * k).reshape(n, k)
+    dominant = counts.argmax(axis=1)
+    kept = counts >= share * counts.sum(axis=1, keepdims=True)
+    kept[np.arange(n), dominant] = True
+    r0 = np.maximum(r, 0)
+    key = np.where(inside, r0 * k + np.where(kept[r0, t], t, dominant[r0]), -1)
+    ids, index = np.unique(key, return_inverse=True)
+    return (index - int(ids[0] < 0)).reshape(regions.shape).astype(np.int32)
 
 
 def average_in_regions(probs: np.ndarray, regions: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
 from segmentation.fastsam import DEFAULT_SIZE, FastSAM, Instances
 from segmentation.labels import LabelMap, label_map_from
-from segmentation.regions import average_in_regions, mask_regions
+from segmentation.regions import average_in_regions, class_regions, mask_regions
 from segmentation.segformer import SegFormer
 
 MODELS = resources.files("segmentation") / "models"
@@ -109,7 +109,8 @@ class Segmenter:
         rgb = check_image(rgb)
         instances = self.masks(rgb)
         class_probs = self.label_map.apply(self.classes(rgb))
-        probs = average_in_regions(class_probs, mask_regions(instances.masks, instances.boxes))
+        regions = class_regions(mask_regions(instances.masks, instances.boxes), class_probs.argmax(axis=2), self.k)
+        probs = average_in_regions(class_probs, regions)
         return SegmentationParts(instances, class_probs, probs)
 
     def predict(self, rgb: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ from inference.library import default_library
 from segmentation import FastSAM, LabelMap, SegFormer, Segmenter, dms_label_map
 from segmentation.evaluation import apparent_labels, class_iou, confusion, instance_matching, mask_quality, mean_iou
 from segmentation.fastsam import PAD_VALUE, box_iou, cxcywh_to_xyxy, decode, letterbox, nms, postprocess
-from segmentation.regions import average_in_regions, mask_regions
+from segmentation.regions import MIN_CLASS_SHARE, average_in_regions, class_regions, mask_regions
 from segmentation.segformer import IMAGENET_MEAN, IMAGENET_STD, pixel_values, probabilities
 
 from model_files import S, constant_fastsam, hand_built, pooling_segformer, rect, save_model
@@ -174,6 +174,24 @@ def test_regions_go_to_the_smallest_mask_and_are_averaged() -> None:
     np.testing.assert_array_equal(out[:, 6:], probs[:, 6:])
     np.testing.assert_allclose(out.sum(axis=2), 1, atol=1e-5)
     assert (mask_regions(np.zeros((0, 6, 8), bool), np.zeros((0, 4))) == -1).all()
+
+
+def test_a_mask_holding_two_materials_is_split_and_scattered_errors_join_its_main_class() -> None:
+    """A floor mask that takes in a mat: the mat's class keeps its own region; a few stray pixels of a third
+    class (under ``MIN_CLASS_SHARE`` of the mask) are averaged into the floor."""
+    regions = np.full((10, 10), -1, dtype=np.int32)
+    regions[:, :8] = 0  # one mask, 80 px
+    top = np.zeros((10, 10), dtype=np.int64)
+    top[6:, :4] = 1  # the mat: 16 px = 20% of the mask
+    top[0, 0] = top[0, 5] = 2  # two stray pixels (2.5%)
+    assert 2 / 80 < MIN_CLASS_SHARE < 16 / 80
+    split = class_regions(regions, top, k=3)
+    assert (split[:, 8:] == -1).all()
+    assert len(np.unique(split[top == 1])) == 1 and split[7, 1] != split[1, 1]
+    assert split[0, 0] == split[0, 5] == split[1, 1]
+    probs = np.eye(3, dtype=np.float32)[top]
+    out = average_in_regions(probs, split).argmax(axis=2)
+    assert (out[top == 1] == 1).all() and (out[:, :8][top[:, :8] != 1] == 0).all()
 
 
 # ---------------------------------------------------------------------------------------------------------------
