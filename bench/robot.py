@@ -13,6 +13,11 @@ samples of the material actually under each contact. Scored per object against t
 - correctly seen objects kept: of those whose vertices were mostly right before, at least 95% unchanged;
 - spill: of the objects no drag touched, the share of their vertices whose label changed;
 all split by material pair (true material, look).
+
+The issue's look-alike pairs, in maps: the first ``PAIR_TRIALS`` random scenes from seed ``PAIR_SEEDS_FROM``
+on whose layout an object of the pair's true material wears the other's look (the experimenter picks the
+scenes from the layout; the robot, as above, knows only its map), mapped and touched the same way; a trial
+is corrected when that object ends with at least 90% of its vertices true.
 """
 from __future__ import annotations
 
@@ -28,6 +33,8 @@ from inference.library import default_library
 from inference.touch import TouchModel
 from scenes import make_scene
 from scenes.synthetic.groundtruth import friction_truth
+from scenes.synthetic.layouts import random_scene
+from scenes.synthetic.make import RANDOM_CAMOUFLAGE
 
 SEEDS = range(2000, 2030)
 """Scene seeds: never used while building or tuning the touch model (seeds 1000-1009 were, during its
@@ -36,6 +43,10 @@ PAIRS = [("ice", "flooring"), ("wood", "rocks"), ("hard_rubber", "concrete")]
 """The issue's look-alike pairs: (true material, what vision sees)."""
 VISION = 0.9
 """The segment-level protocol's vision belief in what it sees (the rest spread evenly)."""
+PAIR_TRIALS = 8
+PAIR_SEEDS_FROM = 6000
+"""Scenes for the pairs are looked for from this seed on (seeds 5000-5599 were looked at while building the
+drag allocation)."""
 TRIALS = 400
 WIDTH, HEIGHT, FRAMES = 320, 240, 40
 
@@ -61,6 +72,34 @@ def run_scene(seed: int, segmenter, library) -> list[dict]:
             rows.append(dict(r, seed=seed, true_name=o["true_material"], look=o["looks_like"],
                              camouflaged=o["true_material"] != o["looks_like"]))
     return rows
+
+
+def pair_seeds(true: str, look: str, n: int = PAIR_TRIALS) -> list[int]:
+    """The first ``n`` seeds from ``PAIR_SEEDS_FROM`` whose ``random:SEED`` layout has an object of material
+    ``true`` that looks like ``look`` (layouts only: nothing is rendered)."""
+    out, seed = [], PAIR_SEEDS_FROM
+    while len(out) < n:
+        if any((o.material, o.look) == (true, look) for o in random_scene(seed, RANDOM_CAMOUFLAGE).objects):
+            out.append(seed)
+        seed += 1
+    return out
+
+
+def pair_rows(segmenter, library) -> list[dict]:
+    """Per look-alike pair: the share of its trials (maps) in which the object was corrected."""
+    out = []
+    for true, look in PAIRS:
+        seeds = pair_seeds(true, look)
+        trials = [r for seed in seeds for r in run_scene(seed, segmenter, library)
+                  if (r["true_name"], r["look"]) == (true, look)]
+        ok = [r["after"] >= CORRECTED for r in trials]
+        target = {} if true == "hard_rubber" else {"target": ">= 90", "ok": float(np.mean(ok)) >= 0.9}
+        out.append({"name": f"maps: {true} seen as {look}, corrected", "value": 100 * float(np.mean(ok)),
+                    "unit": "%", **target,
+                    "note": f"{sum(ok)}/{len(ok)} objects in scenes {seeds[0]}-{seeds[-1]} (the first {len(seeds)} "
+                            "with the pair from seed " + f"{PAIR_SEEDS_FROM}): " + ", ".join(
+                                f"{r['before']:.0%}->{r['after']:.0%} ({r['drags']})" for r in trials)})
+    return out
 
 
 def segment_trials(library, true: str, seen: str, rng: np.random.Generator, rho: float | None = None) -> float:
@@ -122,6 +161,7 @@ def run() -> list[dict]:
     library = default_library()
     head = model_rows(library)
     segmenter = Segmenter.from_default(library)
+    head += pair_rows(segmenter, library)
     t0 = time.perf_counter()
     rows = [r for seed in SEEDS for r in run_scene(seed, segmenter, library)]
     seconds = time.perf_counter() - t0
@@ -130,6 +170,8 @@ def run() -> list[dict]:
     untouched = [r for r in rows if r["drags"] == 0]
     corrected = [r["after"] >= CORRECTED for r in camo]
     kept = [r["changed"] <= 1 - KEPT for r in seen]
+    unmeasured = [m.name for m in library.materials if not m.measured]
+    kept_measured = [r["changed"] <= 1 - KEPT for r in seen if r["true_name"] not in unmeasured]
     spill = sum(r["changed"] * r["vertices"] for r in untouched) / max(sum(r["vertices"] for r in untouched), 1)
     n = f"{len(SEEDS)} random scenes ({SEEDS[0]}-{SEEDS[-1]}), {WIDTH}x{HEIGHT}, {FRAMES} frames, bundled models"
     out = head + [{"name": "camouflaged objects corrected (>= 90% of vertices true)",
@@ -139,6 +181,11 @@ def run() -> list[dict]:
            {"name": "correctly seen objects kept (>= 95% unchanged)", "value": 100 * float(np.mean(kept)),
             "unit": "%", "target": ">= 98", "ok": float(np.mean(kept)) >= 0.98,
             "note": f"{sum(kept)}/{len(seen)} objects mostly right before touch"},
+           {"name": "  of them, objects of a measured material", "value": 100 * float(np.mean(kept_measured)),
+            "unit": "%", "note": f"{sum(kept_measured)}/{len(kept_measured)}; the others ("
+                                 f"{', '.join(unmeasured)}) have a hand-chosen friction prior that touch cannot "
+                                 f"confirm; not kept: " + ", ".join(f"{r['true_name']} {r['changed']:.0%}" for r in seen
+                                                                    if r["changed"] > 1 - KEPT)},
            {"name": "spill: vertices of untouched objects that changed", "value": 100 * spill, "unit": "%",
             "target": "<= 1", "ok": spill <= 0.01, "note": f"{len(untouched)} objects no drag touched"}]
     touched_camo = [r for r in camo if r["drags"] > 0]

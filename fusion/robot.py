@@ -2,7 +2,10 @@
 
 ``touch_segments`` decides from the map only (never from ground truth): every segment of at least
 ``min_segment_voxels(smap)`` observed voxels gets ``DRAGS`` drags at random voxels of it within a voxel of
-the surface, each moved onto the surface by the probe. What each drag measures is the world's answer, given
+the surface, each moved onto the surface by the probe. The drags are spread over the segment's surfaces (its
+voxels by the class vision sees, ``fusion.segments.surface_key``: what one drag speaks for) of that size too,
+largest first, one each in turn, so a mask that took in a second object's look still has it touched; a
+contact that misses the surface is tried again elsewhere on it (``ATTEMPTS``). What each drag measures is the world's answer, given
 by ``friction_at(point, rng)``
 (for synthetic scenes: consecutive held-out samples of the true material at that point). ``score_objects``
 compares two meshes of the map with the scene's truth, per object: the share of its vertices with the true
@@ -16,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fusion.segments import voxel_segments
+from inference.dirichlet import class_probabilities
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -29,6 +33,8 @@ MIN_SEGMENT_SHARE = 0.005
 """A segment is touched when it holds at least this share of the map's segmented voxels..."""
 MIN_SEGMENT_VOXELS = 200
 """... and at least this many voxels."""
+ATTEMPTS = 3
+"""Contacts tried per drag wanted: a contact off the observed surface is a miss, and the robot tries another."""
 
 
 def min_segment_voxels(smap: "SemanticMap") -> int:
@@ -46,15 +52,31 @@ def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.ra
     ids, counts = np.unique(seg, return_counts=True)
     size = min_segment_voxels(smap)
     surface = np.abs(smap.read_attribute("tsdf", flat)[:, 0] * smap.settings.sdf_trunc) <= smap.settings.voxel_size
+    look = class_probabilities(smap.read_beta(flat)[0].astype(np.float64)).argmax(axis=1)
     out = []
     for s in ids[counts >= size].tolist():
-        candidates = voxels[(seg == s) & surface]
-        for v in candidates[rng.choice(len(candidates), size=min(drags, len(candidates)), replace=False)]:
-            point = v * smap.settings.voxel_size
-            r = smap.probe_point(point, friction_at(point, rng))
-            out.append({"segment": s, "point": r.point if r.hit else point, "hit": r.hit, "mode": r.mode,
-                        "probe_segment": r.segment})
+        in_segment = np.flatnonzero(seg == s)
+        for group, wanted in _surfaces(look[in_segment], surface[in_segment], size, drags):
+            hits = 0
+            for v in voxels[in_segment[group[rng.permutation(len(group))[:ATTEMPTS * wanted]]]]:
+                point = v * smap.settings.voxel_size
+                r = smap.probe_point(point, friction_at(point, rng))
+                out.append({"segment": s, "point": r.point if r.hit else point, "hit": r.hit, "mode": r.mode,
+                            "probe_segment": r.segment})
+                hits += r.hit
+                if hits == wanted:
+                    break
     return out
+
+
+def _surfaces(look: np.ndarray, near: np.ndarray, size: int, drags: int) -> list[tuple[np.ndarray, int]]:
+    """A segment's drags spread over its looks: (indices of its voxels near the surface that vision sees as one
+    class, drags for them), for the looks of at least ``size`` voxels (all its voxels as one when none is that
+    large), largest first, one drag each in turn: 3 drags -> 3 | 2+1 | 1+1+1."""
+    looks, n = np.unique(look, return_counts=True)
+    order = np.argsort(-n, kind="stable")
+    groups = [np.flatnonzero((look == c) & near) for c in looks[order][n[order] >= size]] or [np.flatnonzero(near)]
+    return [(g, len(range(i, drags, len(groups)))) for i, g in enumerate(groups[:drags]) if len(g)]
 
 
 def score_objects(before: "SemanticMesh", after: "SemanticMesh", truth: Any, drags: list[dict],

@@ -247,3 +247,34 @@ def test_drags_that_disagree_fall_back_to_their_contacts():
     assert board_share(m, seq, "wood") < 0.5  # neither drag speaks for the whole board now
     ice_id = LIB.index("ice")
     assert second.probs_after[ice_id] > 5 * second.probs_before[ice_id]  # but each still speaks for its contact
+
+
+# -- the robot's choice of contacts ---------------------------------------------------------------------------
+
+def test_a_segment_that_took_in_a_second_look_has_each_look_dragged():
+    """The board's masks are the ground's (one mask over both), so the board is part of the ground's segment;
+    vision sees it as rocks and the ground as grass. The robot's drags on that segment go to both looks, and the
+    board is corrected; drags at random voxels of the segment alone would land on the far larger ground."""
+    from fusion.robot import touch_segments
+    from scenes.synthetic.groundtruth import friction_truth
+
+    seq, frames = board()
+    wood = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    ground = next(o["id"] for o in seq.instances if o["true_material"] == "grass")
+    m = SemanticMap(LIB, voxel_size=0.02)
+    wood_c, rocks_c = LIB.index("wood"), LIB.index("rocks")
+    for f in frames:
+        labels, inst = f.labels.copy(), f.instances.copy()
+        labels[labels == wood_c] = rocks_c
+        inst[inst == wood] = ground
+        m.integrate(f.depth, f.color, labels, seq.intrinsics, f.pose, instances=inst)
+    assert board_share(m, seq, "rocks") > 0.9
+
+    def friction_at(point: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return friction_truth(LIB.materials[int(seq.scene.closest(point[None])[0][0])], rng, 20)[1]
+
+    drags = touch_segments(m, friction_at, np.random.default_rng(0))
+    hits = np.array([d["point"] for d in drags if d["hit"]])
+    _, on, _ = seq.scene.closest(hits)
+    assert 0 < np.sum(on == wood) < len(hits)
+    assert board_share(m, seq, "wood") >= 0.9
