@@ -17,7 +17,8 @@ all split by material pair (true material, look).
 The issue's look-alike pairs, in maps: the first ``PAIR_TRIALS`` random scenes from seed ``PAIR_SEEDS_FROM``
 on whose layout an object of the pair's true material wears the other's look (the experimenter picks the
 scenes from the layout; the robot, as above, knows only its map), mapped and touched the same way; a trial
-is corrected when that object ends with at least 90% of its vertices true.
+is corrected when that object ends with at least 90% of its vertices true after at most 3 drags on it (an object
+that the map split over two segments can get more: those trials count as not corrected).
 """
 from __future__ import annotations
 
@@ -92,7 +93,7 @@ def pair_rows(segmenter, library) -> list[dict]:
         seeds = pair_seeds(true, look)
         trials = [r for seed in seeds for r in run_scene(seed, segmenter, library)
                   if (r["true_name"], r["look"]) == (true, look)]
-        ok = [r["after"] >= CORRECTED for r in trials]
+        ok = [r["after"] >= CORRECTED and r["drags"] <= DRAGS for r in trials]  # the target's budget per object
         target = {} if true == "hard_rubber" else {"target": ">= 90", "ok": float(np.mean(ok)) >= 0.9}
         out.append({"name": f"maps: {true} seen as {look}, corrected", "value": 100 * float(np.mean(ok)),
                     "unit": "%", **target,

@@ -69,7 +69,7 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
     write_ply(out / f"{name}_corrected.ply", after)
     save_map(smap, out / f"{name}_map.npz")
     write_page(out / f"{name}_map.npz", out / f"{name}.html")
-    contacts = np.array([d["point"] for d in drags if d["hit"]]).reshape(-1, 3)
+    contacts = np.array([d["point"] for d in drags]).reshape(-1, 3)
     render_panels([mesh_panel(recolor(before, "rgb", library.colors()), library, f"{name}: colour", "rgb"),
                    mesh_panel(before, library, f"{name}: vision only"),
                    mesh_panel(after, library, f"{name}: after {len(contacts)} drags", markers=contacts)],
@@ -77,7 +77,9 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
     mat_b, _, dist_b = truth(before.vertices)
     mat_a, _, dist_a = truth(after.vertices)
     near_b, near_a = dist_b < 0.02, dist_a < 0.02
-    return {"rows": rows, "segments_touched": len({d["segment"] for d in drags}), "drags": len(drags),
+    per_segment = np.unique([d["segment"] for d in drags], return_counts=True)[1]
+    return {"rows": rows, "segments_touched": len(per_segment), "drags": len(drags),
+            "most_drags_on_a_segment": int(per_segment.max()) if len(per_segment) else 0,
             "accuracy_before": float(np.mean(before.properties["label"][near_b] == mat_b[near_b])),
             "accuracy_after": float(np.mean(after.properties["label"][near_a] == mat_a[near_a])),
             "frames": len(run.used)}

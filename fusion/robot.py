@@ -46,8 +46,8 @@ def min_segment_voxels(smap: "SemanticMap") -> int:
 
 def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.random.Generator], np.ndarray],
                    rng: np.random.Generator, drags: int = DRAGS) -> list[dict]:
-    """Drag every segment large enough (see the module docstring); returns one record per drag: segment,
-    contact point, the probe's mode and whether it hit."""
+    """Drag every segment large enough (see the module docstring); returns one record per drag made (a contact
+    that missed the surface measured nothing and is not one): segment, contact point, the probe's mode."""
     seg, flat, voxels = voxel_segments(smap)
     ids, counts = np.unique(seg, return_counts=True)
     size = min_segment_voxels(smap)
@@ -61,9 +61,9 @@ def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.ra
             for v in voxels[in_segment[group[rng.permutation(len(group))[:ATTEMPTS * wanted]]]]:
                 point = v * smap.settings.voxel_size
                 r = smap.probe_point(point, friction_at(point, rng))
-                out.append({"segment": s, "point": r.point if r.hit else point, "hit": r.hit, "mode": r.mode,
-                            "probe_segment": r.segment})
-                hits += r.hit
+                if r.hit:
+                    out.append({"segment": s, "point": r.point, "mode": r.mode, "probe_segment": r.segment})
+                    hits += 1
                 if hits == wanted:
                     break
     return out
@@ -88,7 +88,7 @@ def score_objects(before: "SemanticMesh", after: "SemanticMesh", truth: Any, dra
     rows = []
     mat_b, inst_b, dist_b = truth(before.vertices)
     mat_a, inst_a, dist_a = truth(after.vertices)
-    contacts = np.array([d["point"] for d in drags if d["hit"]]).reshape(-1, 3)
+    contacts = np.array([d["point"] for d in drags]).reshape(-1, 3)
     _, contact_inst, _ = truth(contacts) if len(contacts) else (None, np.zeros(0, dtype=np.int64), None)
     for i in np.unique(inst_b[dist_b < tolerance]).tolist():
         sel_b = (inst_b == i) & (dist_b < tolerance)

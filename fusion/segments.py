@@ -290,23 +290,36 @@ def voxel_beliefs(smap: "SemanticMap", seg: np.ndarray, flat: np.ndarray, voxels
     return smap.segments.posterior(p, seg, voxels * smap.settings.voxel_size)
 
 
+SUMMARY_CHUNK = 1 << 20
+"""Voxels whose beliefs ``segment_summary`` computes at once (k float64 each)."""
+
+
 def segment_summary(smap: "SemanticMap", min_voxels: int = 1) -> list[dict]:
     """Per segment of at least ``min_voxels`` observed voxels, largest first: id, voxels, the most common
-    label of its voxels and their mean confidence in it, its drags, and whether they agree."""
+    label of its voxels and their mean confidence in it, its drags, and whether they agree. The beliefs are
+    computed ``SUMMARY_CHUNK`` voxels at a time and tallied per segment (label votes, summed probabilities)."""
     seg, flat, voxels = voxel_segments(smap)
     if not len(seg):
         return []
-    p = voxel_beliefs(smap, seg, flat, voxels)
-    label = p.argmax(axis=1)
-    ids, counts = np.unique(seg, return_counts=True)
+    k = smap.k
+    ids, index, counts = np.unique(seg, return_inverse=True, return_counts=True)
+    votes = np.zeros(len(ids) * k, dtype=np.int64)
+    mass = np.zeros((k, len(ids)))
+    for s in range(0, len(seg), SUMMARY_CHUNK):
+        part = slice(s, s + SUMMARY_CHUNK)
+        p = voxel_beliefs(smap, seg[part], flat[part], voxels[part])
+        votes += np.bincount(index[part] * k + p.argmax(axis=1), minlength=len(ids) * k)
+        for j in range(k):
+            mass[j] += np.bincount(index[part], weights=p[:, j], minlength=len(ids))
+    top = votes.reshape(-1, k).argmax(axis=1)
+    confidence = mass[top, np.arange(len(ids))] / counts
     out = []
-    for s, n in sorted(zip(ids.tolist(), counts.tolist()), key=lambda x: -x[1]):
-        if n < min_voxels:
+    for i in np.argsort(-counts, kind="stable").tolist():
+        if counts[i] < min_voxels:
             continue
-        sel = seg == s
-        top = int(np.bincount(label[sel], minlength=smap.k).argmax())
-        drags = len(smap.segments.drags_of(s))
-        out.append({"id": s, "voxels": n, "label": smap.library.names[top],
-                    "confidence": round(float(p[sel, top].mean()), 4), "drags": drags,
-                    "drags_agree": bool(smap.segments.agrees(s)) if drags else None})
+        sid = int(ids[i])
+        drags = len(smap.segments.drags_of(sid))
+        out.append({"id": sid, "voxels": int(counts[i]), "label": smap.library.names[int(top[i])],
+                    "confidence": round(float(confidence[i]), 4), "drags": drags,
+                    "drags_agree": bool(smap.segments.agrees(sid)) if drags else None})
     return out

@@ -94,15 +94,17 @@ def save_map(smap: SemanticMap, path: str | Path, *, exact: bool = False) -> Pat
 
 def _used_rows(smap: SemanticMap, name: str, buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(mask over the blocks' voxels of rows not all zero, those rows), read ``CHUNK_BLOCKS`` at a time."""
-    r3 = smap.voxels_per_block
+    r3, ch = smap.voxels_per_block, smap.channels[name]
+    blocks = smap.attribute_view(name).reshape(-1, r3, ch) if smap.on_cpu else None
     masks, parts = [], []
     for s in range(0, len(buf), CHUNK_BLOCKS):
-        flat = (buf[s:s + CHUNK_BLOCKS, None] * r3 + np.arange(r3)).reshape(-1)
-        rows = smap.read_attribute(name, flat)
+        if blocks is not None:  # whole blocks at once: one copy of r3 * ch floats each
+            rows = blocks[buf[s:s + CHUNK_BLOCKS]].reshape(-1, ch)
+        else:
+            rows = smap.read_attribute(name, (buf[s:s + CHUNK_BLOCKS, None] * r3 + np.arange(r3)).reshape(-1))
         used = rows.any(axis=1)
         masks.append(used)
         parts.append(rows[used])
-    ch = smap.channels[name]
     return (np.concatenate(masks) if masks else np.zeros(0, dtype=bool),
             np.concatenate(parts) if parts else np.zeros((0, ch), dtype=np.float32))
 

@@ -175,8 +175,8 @@ def test_demo_touches_like_a_robot_and_corrects_the_board(tmp_path, capsys):
     assert "camouflaged objects corrected: 1/1" in out and "correctly seen objects kept: 3/3" in out
     report = json.loads((tmp_path / "demo.json").read_text())["board"]
     board = next(r for r in report["rows"] if r["camouflaged"])
-    assert board["before"] < 0.1 and board["after"] >= 0.9 and 1 <= board["drags"] <= 3
-    assert report["drags"] <= 3 * report["segments_touched"]
+    assert board["before"] < 0.1 and board["after"] >= 0.9 and board["drags"] >= 1
+    assert 1 <= report["most_drags_on_a_segment"] <= 3  # the protocol: at most 3 drags per segment
     assert report["accuracy_after"] > report["accuracy_before"]
     assert (tmp_path / "board.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "bundles three.js r187" in (tmp_path / "board.html").read_text()[:2000]  # the web viewer of the map

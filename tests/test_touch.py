@@ -274,7 +274,7 @@ def test_a_segment_that_took_in_a_second_look_has_each_look_dragged():
         return friction_truth(LIB.materials[int(seq.scene.closest(point[None])[0][0])], rng, 20)[1]
 
     drags = touch_segments(m, friction_at, np.random.default_rng(0))
-    hits = np.array([d["point"] for d in drags if d["hit"]])
+    hits = np.array([d["point"] for d in drags])
     _, on, _ = seq.scene.closest(hits)
     assert 0 < np.sum(on == wood) < len(hits)
     assert board_share(m, seq, "wood") >= 0.9
