@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -41,16 +42,20 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     out.mkdir(parents=True, exist_ok=True)
     smap = run.map
     t0 = time.perf_counter()
-    mesh = smap.extract_mesh("class")
-    write_ply(out / "mesh.ply", mesh)
-    friction = recolor(mesh, "friction", smap.library.colors())
-    write_ply(out / "mesh_friction.ply", friction)
-    save_map(smap, out / "map.npz")
-    if render and len(mesh.triangles):
-        render_panels([mesh_panel(mesh, smap.library, "material (class)"),
-                       mesh_panel(friction, smap.library, "friction mean", "friction"),
-                       mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
-                      out / "render.png", cameras=smap.cameras)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # map.npz is mostly zlib and array copies, which release the GIL: written while the meshes and the
+        # picture are made (the map is only read).
+        saved = pool.submit(save_map, smap, out / "map.npz")
+        mesh = smap.extract_mesh("class")
+        write_ply(out / "mesh.ply", mesh)
+        friction = recolor(mesh, "friction", smap.library.colors())
+        write_ply(out / "mesh_friction.ply", friction)
+        if render and len(mesh.triangles):
+            render_panels([mesh_panel(mesh, smap.library, "material (class)"),
+                           mesh_panel(friction, smap.library, "friction mean", "friction"),
+                           mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
+                          out / "render.png", cameras=smap.cameras)
+        saved.result()
     if run.tracked:
         write_trajectory(out / "trajectory.txt", run)
     result = summary(run, mesh, export_seconds=time.perf_counter() - t0)
