@@ -46,9 +46,11 @@ def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = M
     kept = counts >= share * counts.sum(axis=1, keepdims=True)
     kept[np.arange(n), dominant] = True
     r0 = np.maximum(r, 0)
-    key = np.where(inside, r0 * k + np.where(kept[r0, t], t, dominant[r0]), -1)
-    ids, index = np.unique(key, return_inverse=True)
-    return (index - int(ids[0] < 0)).reshape(regions.shape).astype(np.int32)
+    key = r0 * k + np.where(kept[r0, t], t, dominant[r0])
+    present = np.zeros(n * k, dtype=bool)
+    present[key[inside]] = True
+    index = (np.cumsum(present) - 1).astype(np.int32)  # the keys in use, numbered in order
+    return np.where(inside, index[key], -1).reshape(regions.shape).astype(np.int32)
 
 
 def average_in_regions(probs: np.ndarray, regions: np.ndarray) -> np.ndarray:
