@@ -94,9 +94,11 @@ def run_demo(out: Path, scenes: tuple[str, ...] = DEMO_SCENES, seed: int = 0, th
     out.mkdir(parents=True, exist_ok=True)
     library = default_library()
     segmenter = Segmenter.from_default(library, threads=threads)
-    rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    results = {name: demo_scene(name, segmenter, library, out, rng, progress(name) if progress else None)
+    # Each scene draws from its own generator of ``seed``: what one scene's drags do does not depend on which
+    # scenes ran before it (``--scenes board`` gives the board of the full demo).
+    results = {name: demo_scene(name, segmenter, library, out, np.random.default_rng(seed),
+                                progress(name) if progress else None)
                for name in scenes}
     atomic_write(out / "demo.json", lambda f: f.write((json.dumps(results, indent=1) + "\n").encode()))
     return {"scenes": results, "seconds": time.perf_counter() - t0}
