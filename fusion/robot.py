@@ -5,9 +5,9 @@
 the surface, each moved onto the surface by the probe. The drags are spread over the segment's surfaces (its
 voxels by the class vision sees, ``fusion.segments.surface_key``: what one drag speaks for) of that size too,
 largest first, one each in turn, so a mask that took in a second object's look still has it touched; a
-contact that misses the surface is tried again elsewhere on it (``ATTEMPTS``). What each drag measures is the world's answer, given
-by ``friction_at(point, rng)``
-(for synthetic scenes: consecutive held-out samples of the true material at that point). ``score_objects``
+contact that misses the surface is tried again elsewhere on it (``ATTEMPTS``). What each drag measures is
+the world's answer, given by ``friction_at(point, rng)`` (for synthetic scenes: consecutive held-out samples
+of the true material at that point). ``score_objects``
 compares two meshes of the map with the scene's truth, per object: the share of its vertices with the true
 class, and the share whose label changed.
 """
@@ -75,7 +75,8 @@ def _surfaces(look: np.ndarray, near: np.ndarray, size: int, drags: int) -> list
     large), largest first, one drag each in turn: 3 drags -> 3 | 2+1 | 1+1+1."""
     looks, n = np.unique(look, return_counts=True)
     order = np.argsort(-n, kind="stable")
-    groups = [np.flatnonzero((look == c) & near) for c in looks[order][n[order] >= size]] or [np.flatnonzero(near)]
+    groups = [g for c in looks[order][n[order] >= size] if len(g := np.flatnonzero((look == c) & near))]
+    groups = groups or [np.flatnonzero(near)]  # a look with no voxel near the surface gets no drags to waste
     return [(g, len(range(i, drags, len(groups)))) for i, g in enumerate(groups[:drags]) if len(g)]
 
 

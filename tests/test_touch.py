@@ -278,3 +278,14 @@ def test_a_segment_that_took_in_a_second_look_has_each_look_dragged():
     _, on, _ = seq.scene.closest(hits)
     assert 0 < np.sum(on == wood) < len(hits)
     assert board_share(m, seq, "wood") >= 0.9
+
+
+def test_a_segments_drags_go_round_its_looks_and_none_is_lost_on_a_look_off_the_surface():
+    from fusion.robot import _surfaces
+
+    look = np.array([0] * 10 + [1] * 6 + [2] * 5)
+    near = np.ones(len(look), dtype=bool)
+    assert [(len(g), m) for g, m in _surfaces(look, near, 5, 3)] == [(10, 1), (6, 1), (5, 1)]
+    assert [(len(g), m) for g, m in _surfaces(look, near, 50, 3)] == [(21, 3)]  # no look that large: all as one
+    near[10:16] = False  # look 1 has no voxel near the surface: its drag goes to the largest
+    assert [(len(g), m) for g, m in _surfaces(look, near, 5, 3)] == [(10, 2), (5, 1)]
