@@ -300,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     maps.add_argument("--label-map", metavar="dms|FILE", help="--segformer's classes (default: its stored names): "
                       "dms (the 57 DMS labels) or a JSON list of a name per class (README: segmentation)")
     maps.add_argument("--class-nms", action="store_true", help="NMS within each class of a multi-class --fastsam model")
+    maps.add_argument("--inference-size", metavar="WxH|native",
+                      help="segment images at this size, results upsampled to the image (default: 320x240 for the "
+                           "bundled models, which see that size whatever the image; native for --fastsam models)")
     maps.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="N",
                       help=f"write a checkpoint into the map's folder every N frames (0: never; default "
                            f"{CHECKPOINT_EVERY})")

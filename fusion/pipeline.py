@@ -204,7 +204,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     name, model = _segmenter(segmenter, library, threads)
     tracked = not has_poses(seq)
     base = MapSettings.with_overrides(settings, overrides)
-    smap = SemanticMap(library, preset, base, device=device, block_count=presize(seq, base, tracked))
+    decoded: dict[int, Any] = {}
+    smap = SemanticMap(library, preset, base, device=device, block_count=presize(seq, base, tracked, decoded))
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
                  source=dict(source or {"path": seq.name or None, "format": None}))
     remap = _remap(seq, library, name == "labels")
@@ -225,15 +226,17 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
         every += tracker.refresh - every % tracker.refresh  # checkpoint where the model view is rebuilt
     n = len(seq.frames)
     start = run.next_frame
+    for i in [i for i in decoded if i < start]:
+        del decoded[i]
     ahead = ThreadPoolExecutor(1, thread_name_prefix="prepare") if overlap else None
-    pending = ahead.submit(_prepare, run, start, model, remap) if ahead and start < n else None
+    pending = ahead.submit(_prepare, run, start, model, remap, decoded) if ahead and start < n else None
     try:
         for i in range(start, n):
             if pending is not None:
                 prepared = pending.result()
-                pending = ahead.submit(_prepare, run, i + 1, model, remap) if i + 1 < n else None
+                pending = ahead.submit(_prepare, run, i + 1, model, remap, decoded) if i + 1 < n else None
             else:
-                prepared = _prepare(run, i, model, remap)
+                prepared = _prepare(run, i, model, remap, decoded)
             _apply(run, prepared, tracker)
             _after_frame(run, i, n, start, tracker, progress, every, folder)
     finally:
@@ -325,14 +328,15 @@ class Prepared(NamedTuple):
     segmentation: float
 
 
-def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None) -> Prepared:
-    """Read, check and segment frame ``i``; touches nothing of ``run`` but reads its settings, so it can run
-    in a worker thread while the previous frame is fused (onnxruntime, OpenCV and Open3D release the GIL)."""
+def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded: dict[int, Any]) -> Prepared:
+    """Read (or take from ``decoded``, the frames sizing read, which gives it up), check and segment frame
+    ``i``; touches nothing of ``run`` but reads its settings, so it can run in a worker thread while the
+    previous frame is fused (onnxruntime, OpenCV and Open3D release the GIL)."""
     from scenes import FrameError
 
     t0 = time.perf_counter()
     try:
-        frame = run.sequence.frames[i]
+        frame = decoded.pop(i) if i in decoded else run.sequence.frames[i]
     except FrameError as e:
         return Prepared(i, None, str(e), None, None, None, time.perf_counter() - t0, 0.0)
     reason = frame_fault(frame, run.map.settings.depth_max)

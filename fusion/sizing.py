@@ -45,10 +45,12 @@ def estimate_block_count(views: Iterable[tuple[np.ndarray, np.ndarray]], K: np.n
     return max(int(len(np.unique(np.concatenate(keys), axis=0)) * MARGIN), 1)
 
 
-def presize(seq: Any, settings: MapSettings, tracked: bool) -> int:
+def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, Any] | None = None) -> int:
     """Initial block capacity for mapping ``seq`` (a ``scenes.Sequence``): from ``SAMPLES`` frames spread over
     it when its poses are known, else from its first frame times ``TRACKED_ROOM``; frames that cannot be
-    decoded are left out."""
+    decoded are left out. The frames it decoded are put into ``decoded`` (index -> frame), when given, so
+    that mapping need not decode them again (a synthetic frame is rendered anew at each read: 0.5 s at
+    640x480)."""
     from scenes import FrameError
 
     n = len(seq.frames)
@@ -60,6 +62,8 @@ def presize(seq: Any, settings: MapSettings, tracked: bool) -> int:
         except FrameError:
             continue
         views.append((f.depth, np.eye(4) if tracked else f.pose))
+        if decoded is not None:
+            decoded[int(i)] = f
     estimate = estimate_block_count(views, seq.intrinsics.matrix(), settings.voxel_size,
                                     settings.block_resolution, settings.depth_max, settings.sdf_trunc)
     return max(estimate * (TRACKED_ROOM if tracked else 1), DEFAULT_BLOCK_COUNT)

@@ -46,6 +46,24 @@ def test_parts_are_consistent(seg: Segmenter) -> None:
     np.testing.assert_array_equal(parts.probs, seg.predict(rgb))
 
 
+def test_a_large_image_is_segmented_at_the_inference_size_and_upsampled(seg: Segmenter) -> None:
+    """At 640x480 the bundled models' results come from the image's 320x240 version: the same labels as the
+    full-size pipeline on nearly every pixel, instances upsampled to the nearest pixel."""
+    assert seg.inference_size == (320, 240)
+    rgb = make_scene("random-room:90003", frames=1, width=640, height=480).frames[0].color
+    parts = seg.predict_parts(rgb)
+    assert parts.probs.shape == parts.class_probs.shape == (480, 640, seg.k)
+    np.testing.assert_allclose(parts.probs.sum(axis=2), 1.0, atol=1e-4)
+    assert parts.instances.masks.shape[1:] == (480, 640) and parts.instance_image().shape == (480, 640)
+    import cv2
+    small = seg.predict_parts(cv2.resize(rgb, (320, 240), interpolation=cv2.INTER_AREA))
+    np.testing.assert_array_equal(parts.instance_image()[::2, ::2], small.instance_image())
+    np.testing.assert_array_equal(parts.instances.masks[:, 1::2, 1::2], small.instances.masks)
+    full = Segmenter.from_default(threads=2, inference_size=None).predict_parts(rgb)
+    assert full.probs.shape == parts.probs.shape
+    assert np.mean(full.probs.argmax(axis=2) == parts.probs.argmax(axis=2)) >= 0.97
+
+
 def test_heldout_miou_is_high_and_mask_averaging_does_not_lower_it(seg: Segmenter) -> None:
     scores = heldout_scores(seg)
     assert scores.miou_fused >= 0.8

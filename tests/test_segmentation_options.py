@@ -212,3 +212,19 @@ def test_readme_dms_table_is_the_code_table() -> None:
     rows = re.findall(r"^\| (\d+) \| [^|]+ \| `(\w+)` \| (?:`(\w+)`|—) \| ([^|]+) \|$", readme, flags=re.M)
     assert [(int(v), s, m or None, r.strip()) for v, s, m, r in rows] == [
         (v, s, m, r) for v, (s, (m, r)) in enumerate(DMS_MATERIALS.items())]
+
+
+def test_process_inference_size_option(cone_small: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """--inference-size native and WxH run the bundled models; a malformed size or one given with label images
+    is one error line, and nothing is written."""
+    for size in ("native", "80x60"):
+        assert app.main(["process", str(cone_small), "--out", str(tmp_path / size), "--no-render",
+                         "--inference-size", size]) == 0
+    a, b = (json.loads((tmp_path / n / "summary.json").read_text()) for n in ("native", "80x60"))
+    assert a["frames"]["used"] == b["frames"]["used"] == 12 and a["vertices"] != b["vertices"]
+    for args, message in ((["--inference-size", "320"], "inference size must be WxH"),
+                          (["--inference-size", "4x4"], "at least 8 pixels"),
+                          (["--segmenter", "labels", "--inference-size", "80x60"], "are for --segmenter onnx")):
+        assert app.main(["process", str(cone_small), "--out", str(tmp_path / "bad"), *args]) == 2
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / "bad").exists()
