@@ -44,6 +44,9 @@ touches 4-5 times its first frame's blocks)."""
 GROWTH = 1.5
 """A full grid grows to this many times its capacity (or to what the frame needs, if more): growing holds the old
 and the new grid at once, 2.5 times the old one's memory where doubling held 3 times."""
+BLOCK_TABLE_CELLS = 1 << 24
+"""Largest box of block coordinates ``SemanticMap.block_table`` lays out densely (128 MiB of int64); the room
+at 1 cm spans 52 x 52 x 18 blocks."""
 BETA_FLOOR = float(np.finfo(np.float32).tiny)
 """Smallest stored Dirichlet parameter (float32's smallest normal number)."""
 
@@ -143,6 +146,21 @@ class SemanticMap:
         buf = buf.cpu().numpy().astype(np.int64)
         flat = buf * res ** 3 + local[:, 0] + res * local[:, 1] + res * res * local[:, 2]
         return np.where(mask.cpu().numpy(), flat, -1)
+
+    def block_table(self, max_cells: int = BLOCK_TABLE_CELLS) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(table, lo, dims): the buffer index (int64, -1 = none) of every block coordinate in the box ``lo`` +
+        [0, dims) that holds the allocated blocks, flattened with z fastest, for compiled look-ups without
+        the hash map; None when the map is empty or the box has more than ``max_cells`` cells."""
+        keys, buf = self.active_blocks()
+        if not len(keys):
+            return None
+        lo = keys.min(axis=0).astype(np.int64)
+        dims = keys.max(axis=0).astype(np.int64) - lo + 1
+        if int(np.prod(dims)) > max_cells:
+            return None
+        table = np.full(int(np.prod(dims)), -1, dtype=np.int64)
+        table[np.ravel_multi_index((keys - lo).T, dims)] = buf
+        return table, lo, dims
 
     def _rows(self, name: str) -> o3c.Tensor:
         return self.grid.attribute(name).reshape((-1, self.channels[name]))

@@ -213,46 +213,73 @@ def update_probs(beta, rows, probs, pixel_of, instance, block_slot, r3, initial,
 
 
 @njit(cache=True, nogil=True)
-def point_beliefs(beta, segment, parent, flat, factors, initial, evidence_floor):  # pragma: no cover - compiled
-    """The point query's vision part (``fusion.query._corner_beliefs`` without touch evidence) in one pass:
-    for points with corner rows ``flat`` (n, 8) (-1: not allocated) and per-axis trilinear factors
-    (n, 8, 3), read from the grid's ``beta`` (rows, k) and ``segment`` (rows, 2) in place. Returns (class
-    probabilities (n, k) float64, observed (n,), the root segment (resolved through ``parent``) of the nearest
-    corner that has one (n,), 0 if none).
+def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, parent, initial,
+                  evidence_floor):  # pragma: no cover - compiled
+    """The point query's vision part (``fusion.query._corner_beliefs`` without touch evidence) in one pass
+    over points (n, 3) float64: each point's 8 corner voxels, their trilinear weights and their grid rows
+    (through ``table``, the buffer index of every block of the box ``lo`` + [0, dims) of block coordinates,
+    -1 where none is allocated; a block outside the box is not allocated), then their ``beta`` (rows, k) and
+    ``segment`` (rows, 2), read in place. Returns (class probabilities (n, k) float64, observed (n,), the
+    root segment (resolved through ``parent``) of the nearest corner that has one (n,), 0 if none).
 
-    Per corner c: trilinear weight t_c, beta_c (``initial`` where it has no evidence), has_c. A point with
-    any evidence weighs its corners by max(t_c, evidence_floor) * has_c * sum(beta_c), one without by t_c;
-    the weights are renormalised and probs = sum_c w_c beta_c / sum(beta_c), as the numpy reference does (its
-    float32 row sums are BLAS's or numpy's pairwise ones, these sequential: results agree to float32
-    rounding)."""
-    n = flat.shape[0]
+    Corners and weights as ``fusion.query.cells``: g = p / voxel_size, base = floor(g), corner c = base +
+    offset_c (x fastest), t_c = prod over axes of (g - base) or 1 - (g - base). Per corner: beta_c
+    (``initial`` where it has no evidence), has_c. A point with any evidence weighs its corners by
+    max(t_c, evidence_floor) * has_c * sum(beta_c), one without by t_c; the weights are renormalised and
+    probs = sum_c w_c beta_c / sum(beta_c), as the numpy reference does (its float32 row sums are BLAS's or
+    numpy's pairwise ones, these sequential: results agree to float32 rounding)."""
+    n = points.shape[0]
     k = beta.shape[1]
+    r3 = res * res * res
     probs = np.zeros((n, k))
     observed = np.zeros(n, dtype=np.bool_)
     nearest = np.zeros(n, dtype=np.int64)
     t = np.empty(8)
     total = np.empty(8, dtype=np.float32)
     has = np.empty(8, dtype=np.bool_)
+    rows = np.empty(8, dtype=np.int64)
+    base = np.empty(3, dtype=np.int64)
+    frac = np.empty(3)
     init_total = np.float32(0.0)
     for c in range(k):
         init_total += initial[c]
     for i in range(n):
+        for ax in range(3):
+            g = points[i, ax] / voxel_size
+            base[ax] = np.int64(np.floor(g))
+            frac[ax] = g - base[ax]
         any_has = False
         best, best_score = 0, -1.0
         for c in range(8):
-            t[c] = factors[i, c, 0] * factors[i, c, 1] * factors[i, c, 2]
-            f = flat[i, c]
+            w = 1.0
+            cell = np.int64(0)
+            local = np.int64(0)
+            inside = True
+            for ax in range(3):
+                bit = (c >> ax) & 1
+                w *= frac[ax] if bit else 1.0 - frac[ax]
+                v = base[ax] + bit
+                blk = v // res  # floor division, as numpy's for negative coordinates
+                b = blk - lo[ax]
+                inside = inside and 0 <= b < dims[ax]
+                cell = cell * dims[ax] + b
+                local += (v - blk * res) * res ** ax
+            t[c] = w
+            row = -1
+            if inside and table[cell] >= 0:
+                row = table[cell] * r3 + local
+            rows[c] = row
             s = 0
             has[c] = False
-            if f >= 0:
-                has[c] = beta[f, 0] > 0
-                s = np.int64(segment[f, 0])
+            if row >= 0:
+                has[c] = beta[row, 0] > 0
+                s = np.int64(segment[row, 0])
                 while parent[s] != s:
                     s = parent[s]
             if has[c]:
                 acc = np.float32(0.0)
                 for j in range(k):
-                    acc += beta[f, j]
+                    acc += beta[row, j]
                 total[c] = acc
                 any_has = True
             else:
@@ -271,8 +298,52 @@ def point_beliefs(beta, segment, parent, flat, factors, initial, evidence_floor)
             w = t[c] / wsum
             if w == 0.0:
                 continue
-            f = flat[i, c]
+            row = rows[c]
             for j in range(k):
-                b = beta[f, j] if has[c] else initial[j]
+                b = beta[row, j] if has[c] else initial[j]
                 probs[i, j] += w * (b / total[c])
     return probs, observed, nearest
+
+
+@njit(cache=True, nogil=True)
+def voxel_tallies(beta, segment, weight, parent, blocks, r3, initial):  # pragma: no cover - compiled
+    """One pass over the voxels of the blocks ``blocks`` (buffer indices) of a map no drag has touched, for
+    its summary: (voxels with class evidence per most likely class (k,) (``fusion.outputs.voxel_counts``);
+    per root segment s (resolved through ``parent``), over its observed voxels (weight > 0): voxel count
+    (S,), votes (S, k) for each voxel's most likely class, summed class probabilities (S, k) float64, eq. (5)
+    with ``initial`` for a voxel without evidence (``fusion.segments.segment_summary``)). Ties go to the
+    lowest class, as numpy's argmax."""
+    k = beta.shape[1]
+    n_seg = parent.shape[0]
+    by_class = np.zeros(k, dtype=np.int64)
+    counts = np.zeros(n_seg, dtype=np.int64)
+    votes = np.zeros((n_seg, k), dtype=np.int64)
+    mass = np.zeros((n_seg, k))
+    init_total = 0.0
+    for c in range(k):
+        init_total += initial[c]
+    for b in blocks:
+        for row in range(b * r3, (b + 1) * r3):
+            has = beta[row, 0] > 0
+            top_b, best_b = 0, -1.0
+            total = 0.0
+            if has:
+                for c in range(k):
+                    total += beta[row, c]
+                    if beta[row, c] > best_b:
+                        top_b, best_b = c, beta[row, c]
+                by_class[top_b] += 1
+            s = np.int64(segment[row, 0])
+            if s <= 0 or not weight[row, 0] > 0:
+                continue
+            while parent[s] != s:
+                s = parent[s]
+            counts[s] += 1
+            top, best = 0, -1.0
+            for c in range(k):
+                p = (beta[row, c] / total) if has else initial[c] / init_total
+                mass[s, c] += p
+                if p > best:
+                    top, best = c, p
+            votes[s, top] += 1
+    return by_class, counts, votes, mass

@@ -33,6 +33,9 @@ class NormalGammaStore(Protocol):
     def entries(self) -> int:
         """How many voxels hold parameters of their own."""
 
+    def may_hold(self) -> bool:
+        """Whether any voxel may hold parameters of its own, answered without a scan (False: none does)."""
+
     def nbytes(self) -> int:
         """Bytes of memory this layout holds beyond the grid's own attributes."""
 
@@ -70,6 +73,9 @@ class DenseNormalGamma:
         ok = flat >= 0
         for name, p in zip(NG_NAMES, params):
             self._map.write_attribute(name, flat[ok], np.asarray(p, dtype=np.float32)[ok])
+
+    def may_hold(self) -> bool:
+        return True  # only a scan of the grid's kappa could tell
 
     def entries(self) -> int:
         keys, buf = self._map.active_blocks()
@@ -131,6 +137,9 @@ class SparseNormalGamma:
 
     def entries(self) -> int:
         return int(self.table.size())
+
+    def may_hold(self) -> bool:
+        return self.entries() > 0
 
     def nbytes(self) -> int:
         """Key and value buffers at the table's capacity (what it holds allocated)."""

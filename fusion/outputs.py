@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fusion.evaluation import label_accuracy
+from fusion.query import kernels
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import SemanticMesh, recolor
 from fusion.ply import write_ply
@@ -42,42 +43,63 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     out.mkdir(parents=True, exist_ok=True)
     smap = run.map
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        # map.npz is mostly zlib and array copies, which release the GIL: written while the meshes and the
-        # picture are made (the map is only read).
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        # The map is only read from here on. map.npz (zlib and array copies), the map's tallies (numpy) and the
+        # picture (VTK) release the GIL for most of their work: they run beside the mesh and its PLYs.
         saved = pool.submit(save_map, smap, out / "map.npz")
+        tallies = pool.submit(map_tallies, smap)
         mesh = smap.extract_mesh("class")
-        write_ply(out / "mesh.ply", mesh)
         friction = recolor(mesh, "friction", smap.library.colors())
+        picture = pool.submit(render_panels, [
+            mesh_panel(mesh, smap.library, "material (class)"),
+            mesh_panel(friction, smap.library, "friction mean", "friction"),
+            mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
+            out / "render.png", cameras=smap.cameras) if render and len(mesh.triangles) else None
+        write_ply(out / "mesh.ply", mesh)
         write_ply(out / "mesh_friction.ply", friction)
-        if render and len(mesh.triangles):
-            render_panels([mesh_panel(mesh, smap.library, "material (class)"),
-                           mesh_panel(friction, smap.library, "friction mean", "friction"),
-                           mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
-                          out / "render.png", cameras=smap.cameras)
-        saved.result()
+        for job in (saved, picture):
+            if job is not None:
+                job.result()
+        counted = tallies.result()
     if run.tracked:
         write_trajectory(out / "trajectory.txt", run)
-    result = summary(run, mesh, export_seconds=time.perf_counter() - t0)
+    result = summary(run, mesh, export_seconds=time.perf_counter() - t0, tallies=counted)
     atomic_write(out / "summary.json", lambda f: f.write((json.dumps(result, indent=1) + "\n").encode()))
     return result
 
 
-def summary(run: "MapRun", mesh: SemanticMesh | None = None, export_seconds: float = 0.0) -> dict:
+def map_tallies(smap: "SemanticMap", compiled: bool = True) -> dict:
+    """What summary.json counts over the map's voxels: observed voxels per material (``by_material``) and the
+    segments of at least ``SUMMARY_MIN_VOXELS`` (``segments``). A CPU map that no drag has touched is counted
+    in one compiled pass (``fusion.kernels.voxel_tallies``; the room at 1 cm took 3.5 s in numpy), others by
+    ``voxel_counts`` and ``segment_summary``'s own tally, which ``compiled=False`` forces."""
+    if not (compiled and kernels is not None and smap.on_cpu and not len(smap.segments.drag_segment)):
+        return {"by_material": voxel_counts(smap), "segments": segment_summary(smap, SUMMARY_MIN_VOXELS)}
+    _, buf = smap.active_blocks()
+    by_class, *tallies = kernels.voxel_tallies(
+        smap.attribute_view("beta"), smap.attribute_view("segment"), smap.attribute_view("weight"),
+        smap.segments.parent, buf, smap.voxels_per_block, smap.initial_beta)
+    return {"by_material": {name: int(c) for name, c in zip(smap.library.names, by_class) if c},
+            "segments": segment_summary(smap, SUMMARY_MIN_VOXELS, tuple(tallies))}
+
+
+def summary(run: "MapRun", mesh: SemanticMesh | None = None, export_seconds: float = 0.0,
+            tallies: dict | None = None) -> dict:
     """What ``summary.json`` holds: materials, frames used and skipped, voxels and vertices per material,
     label accuracy against the recording's label images (when it has them), the map's segments (id, voxels,
     label, confidence, drags), probes, timings, fps, and
-    what is known of the input and the settings."""
+    what is known of the input and the settings. ``tallies``: the map's ``map_tallies`` if already counted."""
     smap = run.map
     mesh = smap.extract_mesh("class") if mesh is None else mesh
+    tallies = map_tallies(smap) if tallies is None else tallies
     secs = dict(run.seconds, export=export_seconds)
     return {
         "materials": smap.library.names,
         "frames": {"total": len(run.sequence.frames), "used": len(run.used), "skipped": run.skipped},
-        "voxels": {"allocated": smap.block_count() * smap.voxels_per_block, "by_material": voxel_counts(smap)},
+        "voxels": {"allocated": smap.block_count() * smap.voxels_per_block, "by_material": tallies["by_material"]},
         "vertices": {"total": int(len(mesh.vertices)), "by_material": vertex_counts(mesh, smap.library)},
         "label_accuracy": mesh_label_accuracy(run, mesh),
-        "segments": segment_summary(smap, SUMMARY_MIN_VOXELS),
+        "segments": tallies["segments"],
         "tracked": run.tracked,
         "probes": run.probes,
         "timings_s": {k: round(v, 3) for k, v in secs.items()},

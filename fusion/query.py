@@ -112,13 +112,15 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     """Class probabilities, most likely class, confidence, entropy, friction mean and std at points (n, 3).
 
     On a CPU map that no drag has touched the vision part runs compiled (``fusion.kernels.point_beliefs``,
-    one pass over each point's 8 voxels; on a room mesh's million vertices the whole query took 7-9 s, the
-    numpy reference 12-13 s, most of what is left finding the corner voxels' rows in Open3D's hash map);
+    one pass over each point's 8 voxels, their rows found in the map's ``block_table``; on the room mesh's
+    million vertices the query took 4-5 s when the corners were found in numpy and Open3D's hash map);
     points near probed voxels, touched maps and other devices take the numpy reference, which
     ``compiled=False`` forces. Both agree to float32 rounding (tested)."""
     points = as_points(points)
-    chunk = _query_chunk_compiled if compiled and _compiles(smap) else _query_chunk
-    parts = [chunk(smap, points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)]
+    table = smap.block_table() if compiled and _compiles(smap) else None
+    if table is not None:
+        return _query_compiled(smap, points, table)
+    parts = [_query_chunk(smap, points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)]
     if not parts:
         parts = [_query_chunk(smap, points)]
     return QueryResult(*(np.concatenate(arrays) for arrays in zip(*(
@@ -222,14 +224,13 @@ def _compiles(smap: "SemanticMap") -> bool:
     return kernels is not None and smap.on_cpu and not len(smap.segments.drag_segment)
 
 
-def _query_chunk_compiled(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
-    """``_query_chunk`` by ``fusion.kernels.point_beliefs``; points with a probed corner voxel (their friction
-    is the 8k-component mixture) are answered by ``_query_chunk``."""
+def _query_compiled(smap: "SemanticMap", points: np.ndarray, table: tuple) -> QueryResult:
+    """``_query_chunk`` by ``fusion.kernels.point_beliefs`` over the map's ``block_table``; points with a probed
+    corner voxel (their friction is the 8k-component mixture) are answered by ``_query_chunk``."""
     n = len(points)
-    voxels, flat, factors = cells(smap, points)
     probs, observed, segment = kernels.point_beliefs(
-        smap.attribute_view("beta"), smap.attribute_view("segment"), smap.segments.parent, flat,
-        np.ascontiguousarray(factors), smap.initial_beta, EVIDENCE_FLOOR)
+        points, smap.settings.voxel_size, smap.settings.block_resolution, *table, smap.attribute_view("beta"),
+        smap.attribute_view("segment"), smap.segments.parent, smap.initial_beta, EVIDENCE_FLOOR)
     prior = tuple(x.astype(np.float64) for x in smap.ng_prior)
     mean = friction_mean(probs, prior[0])
     var = friction_variance(probs, *prior)
@@ -237,10 +238,10 @@ def _query_chunk_compiled(smap: "SemanticMap", points: np.ndarray) -> QueryResul
     label = probs.argmax(axis=1)
     out = QueryResult(probs, label, probs[np.arange(n), label], entropy(probs).astype(np.float32),
                       mean.astype(np.float32), np.sqrt(var).astype(np.float32), observed, segment)
-    touched = smap.ng.own(flat.reshape(-1), voxels.reshape(-1, 3)).reshape(n, 8).any(axis=1)
-    if touched.any():
-        t = np.flatnonzero(touched)
-        ref = _query_chunk(smap, points[t])
-        for name in QueryResult.__dataclass_fields__:
-            getattr(out, name)[t] = getattr(ref, name)
+    if smap.ng.may_hold():
+        t = np.flatnonzero(touched(smap, points))
+        if len(t):
+            ref = query(smap, points[t], compiled=False)
+            for name in QueryResult.__dataclass_fields__:
+                getattr(out, name)[t] = getattr(ref, name)
     return out

@@ -269,6 +269,23 @@ def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray) -> i
     return int(ok.sum())
 
 
+def _tally_segments(smap: "SemanticMap") -> tuple[np.ndarray, ...]:
+    """(segment ids (S,), voxel counts (S,), label votes (S, k), summed class probabilities (S, k)) over the
+    observed voxels of each segment, their beliefs with touch evidence (``voxel_beliefs``)."""
+    seg, flat, voxels = voxel_segments(smap)
+    k = smap.k
+    ids, index, counts = np.unique(seg, return_inverse=True, return_counts=True)
+    votes = np.zeros(len(ids) * k, dtype=np.int64)
+    mass = np.zeros((k, len(ids)))
+    for s in range(0, len(seg), SUMMARY_CHUNK):
+        part = slice(s, s + SUMMARY_CHUNK)
+        p = voxel_beliefs(smap, seg[part], flat[part], voxels[part])
+        votes += np.bincount(index[part] * k + p.argmax(axis=1), minlength=len(ids) * k)
+        for j in range(k):
+            mass[j] += np.bincount(index[part], weights=p[:, j], minlength=len(ids))
+    return ids, counts, votes.reshape(-1, k), mass.T
+
+
 def voxel_segments(smap: "SemanticMap") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(root segment (n,), flat index (n,), integer voxel (n, 3)) of every observed voxel with a segment."""
     keys, buf = smap.active_blocks()
@@ -294,25 +311,22 @@ SUMMARY_CHUNK = 1 << 20
 """Voxels whose beliefs ``segment_summary`` computes at once (k float64 each)."""
 
 
-def segment_summary(smap: "SemanticMap", min_voxels: int = 1) -> list[dict]:
+def segment_summary(smap: "SemanticMap", min_voxels: int = 1,
+                    tallies: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> list[dict]:
     """Per segment of at least ``min_voxels`` observed voxels, largest first: id, voxels, the most common
-    label of its voxels and their mean confidence in it, its drags, and whether they agree. The beliefs are
-    computed ``SUMMARY_CHUNK`` voxels at a time and tallied per segment (label votes, summed probabilities)."""
-    seg, flat, voxels = voxel_segments(smap)
-    if not len(seg):
+    label of its voxels and their mean confidence in it, its drags, and whether they agree. ``tallies``: (voxel
+    count (S,), label votes (S, k), summed class probabilities (S, k)) indexed by segment id, when counted
+    already (``fusion.kernels.voxel_tallies``); otherwise the beliefs are computed ``SUMMARY_CHUNK`` voxels at
+    a time and tallied per segment."""
+    if tallies is None:
+        ids, counts, votes, mass = _tally_segments(smap)
+    else:
+        ids = np.flatnonzero(tallies[0])
+        counts, votes, mass = (t[ids] for t in tallies)
+    if not len(ids):
         return []
-    k = smap.k
-    ids, index, counts = np.unique(seg, return_inverse=True, return_counts=True)
-    votes = np.zeros(len(ids) * k, dtype=np.int64)
-    mass = np.zeros((k, len(ids)))
-    for s in range(0, len(seg), SUMMARY_CHUNK):
-        part = slice(s, s + SUMMARY_CHUNK)
-        p = voxel_beliefs(smap, seg[part], flat[part], voxels[part])
-        votes += np.bincount(index[part] * k + p.argmax(axis=1), minlength=len(ids) * k)
-        for j in range(k):
-            mass[j] += np.bincount(index[part], weights=p[:, j], minlength=len(ids))
-    top = votes.reshape(-1, k).argmax(axis=1)
-    confidence = mass[top, np.arange(len(ids))] / counts
+    top = votes.argmax(axis=1)
+    confidence = mass[np.arange(len(ids)), top] / counts
     out = []
     for i in np.argsort(-counts, kind="stable").tolist():
         if counts[i] < min_voxels:

@@ -119,3 +119,22 @@ def test_a_map_without_class_evidence_queries_its_vertices_once(cone_small, monk
     mesh = smap.extract_mesh()
     assert len(calls) == 1 and calls[0] == len(mesh.vertices) > 0
     assert (mesh.properties["label"] == UNKNOWN_LABEL).all()
+
+
+def test_compiled_map_tallies_equal_the_numpy_ones(cone_map):
+    """summary.json's voxel counts per material and segment rows, from one compiled pass over the voxels and
+    from numpy, on a map with merged segments."""
+    from fusion.outputs import map_tallies
+
+    table = cone_map.segments
+    saved = table.parent.copy()
+    try:
+        table.merge(1, 2)
+        assert (table.parent != np.arange(len(table.parent))).any()
+        fast, ref = map_tallies(cone_map), map_tallies(cone_map, compiled=False)
+    finally:
+        table.parent[:] = saved
+    assert fast["by_material"] == ref["by_material"] and sum(fast["by_material"].values()) > 0
+    assert len(fast["segments"]) == len(ref["segments"]) >= 3
+    for a, b in zip(fast["segments"], ref["segments"]):
+        assert a == dict(b, confidence=a["confidence"]) and abs(a["confidence"] - b["confidence"]) <= 1e-4
