@@ -56,7 +56,9 @@ def _speed_rows(seg: Segmenter) -> list[dict]:
         sf_h, sf_w = seg.classes.input_hw or (h, w)
         notes = {"mask model": f"input {seg.masks.size}x{seg.masks.size}; decode, NMS, {n} masks",
                  "segformer": f"input {sf_w}x{sf_h}; upsample, softmax, label map",
-                 "pipeline": f"both models and mask averaging ({n} masks)"}
+                 "pipeline": f"both models and mask averaging ({n} masks)" + (
+                     f", at the inference size {seg.inference_size[0]}x{seg.inference_size[1]}, upsampled"
+                     if seg.inference_size and (w > seg.inference_size[0] or h > seg.inference_size[1]) else "")}
         for name, seconds in _seconds(stages).items():
             fps = 1.0 / seconds
             row = {"name": f"{name} fps {w}x{h}", "value": fps, "unit": "fps", "note": notes[name]}
