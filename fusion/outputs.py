@@ -47,7 +47,7 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
         # The map is only read from here on. map.npz (zlib and array copies), the map's tallies (numpy) and the
         # picture (VTK) release the GIL for most of their work: they run beside the mesh and its PLYs.
         saved = pool.submit(save_map, smap, out / "map.npz")
-        tallies = pool.submit(map_tallies, smap)
+        tallies = pool.submit(_tallies_then_warm_up, smap, render)
         mesh = smap.extract_mesh("class")
         friction = recolor(mesh, "friction", smap.library.colors())
         picture = pool.submit(render_panels, [
@@ -66,6 +66,17 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     result = summary(run, mesh, export_seconds=time.perf_counter() - t0, tallies=counted)
     atomic_write(out / "summary.json", lambda f: f.write((json.dumps(result, indent=1) + "\n").encode()))
     return result
+
+
+def _tallies_then_warm_up(smap: "SemanticMap", render: bool) -> dict:
+    """``map_tallies``, then (when a picture is due) pyvista's import, about 2 s, done while the mesh is
+    extracted rather than after it."""
+    from fusion.render import _pyvista
+
+    counted = map_tallies(smap)
+    if render:
+        _pyvista()
+    return counted
 
 
 def map_tallies(smap: "SemanticMap", compiled: bool = True) -> dict:

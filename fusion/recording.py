@@ -163,6 +163,7 @@ def map_recording(seq: str | Path, out: str | Path, options: RecordingOptions | 
         if created and out.exists():
             shutil.rmtree(out)
         raise
+    log(f"writing the meshes, map.npz{', render.png' if o.render else ''} and summary.json into {out}/")
     summary = write_outputs(run, out, render=o.render)
     clear_checkpoint(out)
     acc = summary["label_accuracy"]
