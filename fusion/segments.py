@@ -31,8 +31,14 @@ from inference.touch import DISAGREE, agreement, segment_posterior
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
 
-MATCH_SHARE = 0.5
-"""A mask takes an existing segment that holds at least this share of its already-labelled voxels."""
+MATCH_SHARE = 0.3
+"""A mask takes the existing segment that holds the most of its already-labelled voxels when that is at least
+this share of them. At 0.5, a mask model that cuts one surface differently every frame (masks over parts of
+three segments, none holding half) started a new segment with each such mask: the board scene at 640x480
+with full-size masks ended in 47 segments, the grass floor in some 40 pieces, each taking its own drags;
+at 0.3, 4 (one per object), and on 12 development maps (``random:`` 1100-1107, 5102, 5136, 5266, 5422, none
+a bench scene) correctly seen objects kept 57/60 against 55/60, spill 1.1% against 8.4%, corrected 4/16
+both."""
 MERGE_SHARE = 0.5
 """A mask that covers this share of the voxels in view of each of two segments votes to merge them (a mask
 that only spills onto a neighbour covers a sliver of it)."""

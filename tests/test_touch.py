@@ -168,6 +168,21 @@ def test_each_object_becomes_one_segment_of_its_own():
     assert len(set(main.values())) == len(main)  # no two objects share a segment
 
 
+def test_a_mask_over_pieces_of_three_segments_takes_the_largest_instead_of_starting_a_fourth():
+    """A mask model that cuts one surface differently every frame gives masks over parts of several segments
+    with no majority: each such mask used to start a new segment (the board scene at 640x480 with full-size
+    masks ended in 47 segments, the grass floor in some 40 pieces)."""
+    from fusion.segments import Segments
+
+    table = Segments(LIB.k)
+    a, b, c, d = table.new_ids(4).tolist()
+    segment = np.repeat([a, b, c, 0], [40, 35, 25, 30])  # 100 labelled voxels in view, 30 not yet
+    mapping = table.associate(np.full(len(segment), 7), segment)
+    assert mapping == {7: a} and len(table.parent) == 5  # no new segment
+    spread = table.associate(np.full(10, 8), np.repeat([a, b, c, d, 0], [2, 2, 2, 2, 2]))  # a quarter each
+    assert spread[8] not in (a, b, c, d) and len(table.parent) == 6  # no segment speaks for it: a new one
+
+
 def test_masks_that_keep_covering_two_segments_merge_them():
     """The board's mask is split in two (by world x) for six frames, so each half's voxels hold their own
     segment with confidence; then the whole board's masks cover both, each votes for merging them, and
