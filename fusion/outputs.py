@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fusion.evaluation import label_accuracy
-from fusion.query import kernels
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import SemanticMesh, recolor
 from fusion.ply import write_ply
+from fusion.query import kernels
 from fusion.segments import segment_summary
 from fusion.store import save_map
 from scenes.formats.files import atomic_write

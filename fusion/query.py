@@ -118,9 +118,10 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     ``compiled=False`` forces. Both agree to float32 rounding (tested)."""
     points = as_points(points)
     table = smap.block_table() if compiled and _compiles(smap) else None
-    if table is not None:
-        return _query_compiled(smap, points, table)
-    parts = [_query_chunk(smap, points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)]
+    if table is not None:  # chunks bound the (CHUNK, k) float64 temporaries of the friction moments
+        parts = [_query_compiled(smap, points[i:i + CHUNK], table) for i in range(0, len(points), CHUNK)]
+    else:
+        parts = [_query_chunk(smap, points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)]
     if not parts:
         parts = [_query_chunk(smap, points)]
     return QueryResult(*(np.concatenate(arrays) for arrays in zip(*(
