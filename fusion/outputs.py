@@ -19,7 +19,7 @@ from fusion.evaluation import label_accuracy
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import SemanticMesh, recolor
 from fusion.ply import write_ply
-from fusion.query import kernels
+from fusion.query import compiles, kernels
 from fusion.segments import segment_summary
 from fusion.store import save_map
 from scenes.formats.files import atomic_write
@@ -84,7 +84,7 @@ def map_tallies(smap: "SemanticMap", compiled: bool = True) -> dict:
     segments of at least ``SUMMARY_MIN_VOXELS`` (``segments``). A CPU map that no drag has touched is counted
     in one compiled pass (``fusion.kernels.voxel_tallies``; the room at 1 cm took 3.5 s in numpy), others by
     ``voxel_counts`` and ``segment_summary``'s own tally, which ``compiled=False`` forces."""
-    if not (compiled and kernels is not None and smap.on_cpu and not len(smap.segments.drag_segment)):
+    if not (compiled and compiles(smap)):
         return {"by_material": voxel_counts(smap), "segments": segment_summary(smap, SUMMARY_MIN_VOXELS)}
     _, buf = smap.active_blocks()
     by_class, *tallies = kernels.voxel_tallies(

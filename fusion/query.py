@@ -117,7 +117,7 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     points near probed voxels, touched maps and other devices take the numpy reference, which
     ``compiled=False`` forces. Both agree to float32 rounding (tested)."""
     points = as_points(points)
-    table = smap.block_table() if compiled and _compiles(smap) else None
+    table = smap.block_table() if compiled and compiles(smap) else None
     if table is not None:  # chunks bound the (CHUNK, k) float64 temporaries of the friction moments
         parts = [_query_compiled(smap, points[i:i + CHUNK], table) for i in range(0, len(points), CHUNK)]
     else:
@@ -219,8 +219,8 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
                        corner_seg[np.arange(n), nearest])
 
 
-def _compiles(smap: "SemanticMap") -> bool:
-    """Whether ``query`` can take the compiled path: numba present, a CPU map, no drag recorded (touch
+def compiles(smap: "SemanticMap") -> bool:
+    """Whether ``query`` and the summary tallies can take the compiled path: numba present, a CPU map, no drag recorded (touch
     evidence reaches whole surfaces, so the vision beliefs alone are the answer only without drags)."""
     return kernels is not None and smap.on_cpu and not len(smap.segments.drag_segment)
 

@@ -64,7 +64,7 @@ class SegmentationParts:
     def instance_image(self) -> np.ndarray:
         """H×W uint16 instance id per pixel (1 + index of the smallest mask holding it; 0 = none), as the map's
         segments take it."""
-        inst, _, probs = self._computed
+        inst = self._computed[0]
         if not len(inst):
             return np.zeros(self.size[::-1], dtype=np.uint16)
         image = (mask_regions(inst.masks, inst.boxes) + 1).astype(np.uint16)

@@ -83,7 +83,7 @@ def same_beliefs(a, b, labels_a, labels_b, probs_b) -> None:
 def test_compiled_query_equals_the_numpy_reference_at_vertices_and_around_them(cone_map):
     from fusion import query as Q
 
-    assert Q._compiles(cone_map)
+    assert Q.compiles(cone_map)
     v = cone_map.extract_mesh().vertices.astype(np.float64)
     rng = np.random.default_rng(3)
     pts = np.concatenate([v, v[:3000] + rng.normal(0, 0.03, (3000, 3)), rng.uniform(-1, 1, (500, 3))])
