@@ -26,7 +26,7 @@ $(CLUSTER_STAMP): $(STAMP) requirements-cluster.txt
 	@touch $(CLUSTER_STAMP)
 
 test: $(STAMP) $(TRAIN_STAMP) $(CLUSTER_STAMP)
-	$(VPY) -m pytest
+	$(VPY) -m pytest -n auto
 
 bench: $(STAMP)
 	$(VPY) -m bench

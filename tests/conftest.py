@@ -1,4 +1,5 @@
-"""Shared fixtures: small synthetic sequences written once per test session."""
+"""Shared fixtures: small synthetic sequences rendered or written once per test session."""
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -20,3 +21,10 @@ def cone_small(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("cone_small")
     write_sequence(make_scene("cone", noise=True, frames=12, width=160, height=120), folder)
     return folder
+
+
+@pytest.fixture(scope="session")
+def room_walk():
+    """The room scene's walk, noise off, 60 frames at 320x240, rendered once and held in memory (60 MB)."""
+    seq = make_scene("room", noise=False, frames=60, width=320, height=240)
+    return replace(seq, frames=list(seq.frames))

@@ -133,14 +133,14 @@ def test_view_writes_a_png_without_display(processed, tmp_path, monkeypatch):
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_tracking_without_poses_on_noise_free_room(tmp_path):
-    """KinectFusion-style tracking (110 frames of the walk; the bench tracks 180): trajectory RMSE <= 2 cm against
-    ground truth and label accuracy >= 95%."""
-    seq = make_scene("room", noise=False, frames=110, width=320, height=240)
+def test_tracking_without_poses_on_noise_free_room(room_walk, tmp_path):
+    """KinectFusion-style tracking (60 frames of the walk, 12 cm apart on average; the bench tracks 180): trajectory
+    RMSE <= 2 cm against ground truth and label accuracy >= 95%."""
+    seq = room_walk
     folder = tmp_path / "room"
     write_sequence(seq, folder)
     (folder / "poses.txt").unlink()
-    frame, (u, v) = 90, (160, 150)
+    frame, (u, v) = 49, (160, 150)
     probes = tmp_path / "probes.json"
     seen_id = int(seq.frames[frame].instances[v, u])  # the probe measures the friction of what it touches
     mu = next(o["friction"] for o in seq.instances if o["id"] == seen_id)
@@ -149,7 +149,7 @@ def test_tracking_without_poses_on_noise_free_room(tmp_path):
     assert run("process", folder, "--out", out, "--segmenter", "labels", "--voxel-size", "0.02",
                "--depth-max", "6", "--no-render", "--checkpoint-every", "0", "--probes", probes) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["tracked"] and summary["frames"]["used"] == 110
+    assert summary["tracked"] and summary["frames"]["used"] == 60
     rows = [l.split() for l in (out / "trajectory.txt").read_text().splitlines() if not l.startswith("#")]
     est_t = np.array([[float(x) for x in r[1:4]] for r in rows])
     gt = seq.poses

@@ -325,10 +325,10 @@ def test_a_drag_flips_the_contact_of_an_object_vision_gets_wrong():
     assert m.query(crate).label[0] == pw
 
 
-def test_pixel_probes_touch_the_surface_of_the_extracted_mesh():
+def test_pixel_probes_touch_the_surface_of_the_extracted_mesh(room_walk):
     """Rays from the cameras of a noise-free room meet the map where they meet its mesh (within a voxel):
     Open3D's ray cast alone passes over thin surfaces and stops at dips of grazed ones (6 of 399 rays)."""
-    seq = make_scene("room", noise=False, frames=60, width=320, height=240, seed=0)
+    seq = room_walk
     frames = list(seq.frames)
     voxel = 0.02
     m = SemanticMap(LIB, voxel_size=voxel, depth_max=6.0)

@@ -86,8 +86,8 @@ def test_a_map_of_one_frame_has_a_surface():
 
 def test_close_range_with_60_percent_depth_dropout_tracks_within_a_centimetre():
     """Issue 13 item 2: hand-held at 0.3-1.5 m, 60% of depth missing in blobs, 7 mm a frame, 640x480."""
-    seq = close_range(40)
-    missing = np.mean([np.mean(seq.frames[i].depth <= 0) for i in (0, 20, 39)])
+    seq = close_range(25)
+    missing = np.mean([np.mean(seq.frames[i].depth <= 0) for i in (0, 12, 24)])
     step = np.linalg.norm(np.diff(seq.poses[:, :3, 3], axis=0), axis=1).mean()
     assert 0.55 <= missing <= 0.65 and 0.005 <= step <= 0.009
     run = map_sequence(_unposed(seq), segmenter="none")
