@@ -81,12 +81,13 @@ class SemanticMap:
     ``settings`` (default ``MapSettings()``, which documents each field and its default) with any field
     overridden by keyword, e.g. ``SemanticMap(library, voxel_size=0.02, depth_max=4.0)``.
 
-    ``block_count`` is the initial capacity in blocks; the map grows by itself (see ``make_room``), so it
-    only saves the growth steps when the extent is known (``fusion.sizing``).
+    ``block_count`` is the initial capacity in blocks (None: ``DEFAULT_BLOCK_COUNT``, and the first frame
+    sizes the map, see ``make_room``); the map grows by itself, so it only saves the growth steps when the
+    extent is known (``fusion.sizing``).
     """
 
     def __init__(self, library: MaterialLibrary, preset: str | Preset = "default",
-                 settings: MapSettings | None = None, *, block_count: int = DEFAULT_BLOCK_COUNT,
+                 settings: MapSettings | None = None, *, block_count: int | None = None,
                  device: str = "CPU:0", **overrides: Any):
         if not isinstance(library, MaterialLibrary):
             raise InputError("library must be a MaterialLibrary (see inference.library)")
@@ -95,6 +96,9 @@ class SemanticMap:
         if not isinstance(self.preset, Preset):
             raise InputError(f"preset must be a preset name or a Preset, got {preset!r}")
         self.settings = MapSettings.with_overrides(settings, overrides)
+        self._sized = block_count is not None
+        """Whether the initial capacity was chosen (then the first frame does not resize the map)."""
+        block_count = DEFAULT_BLOCK_COUNT if block_count is None else block_count
         if isinstance(block_count, bool) or not isinstance(block_count, int) or block_count < 1:
             raise InputError(f"block_count must be a positive integer, got {block_count!r}")
         self.device = _device(device)
@@ -248,11 +252,12 @@ class SemanticMap:
     # -- growth ---------------------------------------------------------------------------------------------
 
     def make_room(self, new_blocks: int) -> None:
-        """Make sure ``new_blocks`` more blocks fit before a frame allocates them. An empty map sizes itself
-        to at least ``FIRST_FRAME_ROOM`` times its first frame's blocks (the fixed initial capacity says
-        nothing of a recording's extent; growing an empty grid copies nothing); later the capacity grows
-        ``GROWTH``-fold through ``reserve``, so Open3D never rehashes mid-frame."""
-        if self.block_count() == 0:
+        """Make sure ``new_blocks`` more blocks fit before a frame allocates them: Open3D rehashes (slowly)
+        when its blocks and all of a frame's, allocated or not, exceed the capacity. An empty map whose
+        capacity was not chosen sizes itself to at least ``FIRST_FRAME_ROOM`` times its first frame's blocks
+        (the default capacity says nothing of a recording's extent; growing an empty grid copies nothing); a
+        full one grows ``GROWTH``-fold through ``reserve``, so Open3D never rehashes mid-frame."""
+        if self.block_count() == 0 and not self._sized:
             self.reserve(FIRST_FRAME_ROOM * int(new_blocks))
             return
         need = self.block_count() + int(new_blocks)

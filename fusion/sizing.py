@@ -4,9 +4,11 @@ Open3D grows a ``VoxelBlockGrid`` by rehashing to twice the capacity, which copi
 1 cm in a 4 m room each growth step took 4-5 s (measured), longer than the frames around it. Counting the
 blocks that the truncation band of a sample of frames falls in gives a capacity that rarely needs to grow.
 The blocks Open3D allocates for a pixel lie along its ray within ``sdf_trunc`` of its depth; the estimate counts
-the blocks of the two ends of that band and of the surface point, for every ``pixel_step``-th pixel. The room
-at 1 cm (45 frames, 640x480) allocated 18,313 blocks; this estimate gave 21,730 (it was 34,139 when every
-surface block was dilated to its 26 neighbours: 1.5 GB of grid where 1.0 GB serves).
+the blocks of the two ends of that band and of the surface point, for every ``pixel_step``-th pixel, and
+adds a frame's blocks: Open3D activates a frame's blocks only while the grid could hold all of them, allocated
+or not, besides its own. The room at 1 cm (45 frames, 640x480) allocates 18,354 blocks, up to 3,700 a frame;
+this estimate gives 26,828 (it gave 21,730 without the frame's, so the map grew to 28,840 at the end; and
+34,139 when every surface block was dilated to its 26 neighbours).
 """
 from __future__ import annotations
 
@@ -29,20 +31,25 @@ TRACKED_ROOM = 4
 def estimate_block_count(views: Iterable[tuple[np.ndarray, np.ndarray]], K: np.ndarray, voxel_size: float,
                          block_resolution: int, depth_max: float, sdf_trunc: float, pixel_step: int = 4) -> int:
     """Blocks of the truncation bands of ``views`` ((depth (H, W) metres, T_wc) pairs): those holding each
-    sampled pixel's surface point and the two ends of its band along the ray, times ``MARGIN``."""
+    sampled pixel's surface point and the two ends of its band along the ray, and the most blocks of one
+    view (Open3D activates a frame's blocks only while the grid could hold all of them besides its own),
+    times ``MARGIN``."""
     block = voxel_size * block_resolution
     keys = []
+    largest = 0
     for depth, T in views:
         d = depth[::pixel_step, ::pixel_step]
         v, u = np.nonzero((d > 0) & (d <= depth_max))
         z = d[v, u].astype(np.float64)
         ray = np.stack([(u * pixel_step - K[0, 2]) / K[0, 0], (v * pixel_step - K[1, 2]) / K[1, 1],
                         np.ones_like(z)], axis=1) @ T[:3, :3].T
-        for t in (z - sdf_trunc, z, z + sdf_trunc):
-            keys.append(np.floor((ray * t[:, None] + T[:3, 3]) / block).astype(np.int64))
+        ends = [np.floor((ray * t[:, None] + T[:3, 3]) / block).astype(np.int64)
+                for t in (z - sdf_trunc, z, z + sdf_trunc)]
+        keys += ends
+        largest = max(largest, len(np.unique(np.concatenate(ends), axis=0)))
     if not keys:
         return 1
-    return max(int(len(np.unique(np.concatenate(keys), axis=0)) * MARGIN), 1)
+    return max(int((len(np.unique(np.concatenate(keys), axis=0)) + largest) * MARGIN), 1)
 
 
 def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, Any] | None = None) -> int:

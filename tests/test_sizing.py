@@ -1,7 +1,9 @@
 """Sizing the grid: the pre-sized capacity (``fusion.sizing``) holds every block Open3D allocates for the
-recording, without the 26-neighbour dilation's near doubling; a full grid grows 1.5-fold
-(``fusion.grid.GROWTH``)."""
+recording and a frame's more, without the 26-neighbour dilation's near doubling, and is kept; a full grid
+grows 1.5-fold (``fusion.grid.GROWTH``)."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import open3d as o3d
@@ -12,26 +14,41 @@ from fusion.sizing import presize
 from scenes import make_scene
 
 
-def allocated_blocks(seq, s: MapSettings) -> int:
-    """Blocks Open3D's integration would allocate over all of ``seq``'s frames (their union)."""
+def allocated_blocks(seq, s: MapSettings) -> tuple[int, int]:
+    """(blocks Open3D's integration would allocate over all of ``seq``'s frames (their union), the most
+    blocks of one frame)."""
     grid = o3d.t.geometry.VoxelBlockGrid(("tsdf",), (o3c.float32,), (1,), s.voxel_size, s.block_resolution, 1000,
                                          o3c.Device("CPU:0"))
     K = o3c.Tensor(seq.intrinsics.matrix(), o3c.float64)
-    blocks = set()
+    blocks, largest = set(), 0
     for f in seq.frames:
         depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(f.depth, dtype=np.float32)))
         keys = grid.compute_unique_block_coordinates(depth, K, o3c.Tensor(np.linalg.inv(f.pose), o3c.float64), 1.0,
                                                      s.depth_max, s.trunc_voxel_multiplier).numpy()
         blocks.update(map(tuple, keys))
-    return len(blocks)
+        largest = max(largest, len(keys))
+    return len(blocks), largest
 
 
-def test_presized_capacity_holds_the_rooms_blocks_with_little_to_spare():
+def test_a_presized_map_holds_the_rooms_blocks_without_growing_and_with_little_to_spare():
+    """Open3D activates a frame's blocks only while the grid could hold all of them besides its own, so the
+    capacity must exceed the recording's blocks by a frame's."""
+    from fusion import SemanticMap
+    from inference.library import default_library
+
     seq = make_scene("room", noise=True, frames=8, width=160, height=120)
     s = MapSettings(voxel_size=0.02)
-    used = allocated_blocks(seq, s)
+    used, largest = allocated_blocks(seq, s)
     capacity = presize(seq, s, False)
-    assert used <= capacity <= 1.5 * used
+    assert used + largest <= capacity <= 1.5 * (used + largest)
+    frames = list(seq.frames)
+    for frames in (frames, frames[:1] * 2):  # the same view twice: twice its blocks are needed
+        seq = replace(seq, frames=frames)
+        capacity = presize(seq, s, False)
+        m = SemanticMap(default_library(), settings=s, block_count=capacity)
+        for f in seq.frames:
+            m.integrate(f.depth, f.color, None, seq.intrinsics, f.pose)
+        assert m.capacity() == capacity  # the presized capacity was never grown
 
 
 def test_a_full_map_grows_by_half_its_capacity_keeping_its_blocks():
