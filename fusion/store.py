@@ -20,8 +20,9 @@ load):
 - ``cameras`` (c, 4, 4) float64: the camera-to-world pose of each integrated frame (``SemanticMap.cameras``),
   which pictures of the map look from. Optional: a file without it loads with no cameras.
 
-Saving is atomic (``scenes.formats.files.atomic_write``) and reads the grid a chunk of blocks at a time, so it
-needs little memory beyond the rows it writes. Loading reads every member's npy header first and checks
+Saving is atomic (``scenes.formats.files.atomic_write``) and reads the grid a chunk of blocks at a time, twice
+(finding the used rows, then writing them), so it never holds the rows it writes (saving the room's map:
+477 -> 47 MiB of numpy memory, the same file). Loading reads every member's npy header first and checks
 dtype, shape and that the member's stored size matches them, then the masks' bit counts against the row counts,
 all before the map is allocated, so a damaged or truncated file cannot make it allocate what the file does
 not hold; every fault raises ``InputError`` naming the file.
@@ -56,8 +57,9 @@ COMPACT = {"weight": ("<u2",), "tsdf": ("<f2",), "color": ("<f2",)}
 """Attributes that may be stored in other dtypes than float32 (loaded as float32)."""
 DEFLATE_LEVEL = 1
 """zlib level of deflated members: beta rows shrink about 20x at level 1, at 200 MB/s here."""
-CHUNK_BLOCKS = 2048
-"""Blocks read per step when saving."""
+CHUNK_BLOCKS = 512
+"""Blocks read per step when saving (16 MB of the room's beta rows); a multiple of 8, so that a chunk's
+voxel mask packs into whole bytes at any block resolution."""
 SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)),
                   "drag_segment": ("<i8", (None,)), "drag_look": ("<i8", (None,)), "drag_point": ("<f8", (None, 3)),
                   "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
@@ -73,11 +75,11 @@ def save_map(smap: SemanticMap, path: str | Path, *, exact: bool = False) -> Pat
     keys, buf = smap.active_blocks()
     order = np.lexsort(keys.T[::-1])  # blocks in key order, not Open3D's hash order: one map, one file
     keys, buf = keys[order], buf[order]
-    arrays: dict[str, np.ndarray] = {"block_keys": keys.astype(np.int32)}
+    arrays: dict[str, np.ndarray | _UsedRows] = {"block_keys": keys.astype(np.int32)}
     for name in smap.channels:
-        mask, rows = _used_rows(smap, name, buf)
-        arrays[f"{name}_mask"] = np.packbits(mask, bitorder=_BITS)
-        arrays[name] = _stored(name, rows, exact)
+        rows = _UsedRows(smap, name, buf, exact)
+        arrays[f"{name}_mask"] = rows.bits
+        arrays[name] = rows
     if isinstance(smap.ng, SparseNormalGamma):
         ng_keys, ng_values = smap.ng.export()
         arrays["ng_keys"] = ng_keys.astype(np.int32)
@@ -92,34 +94,54 @@ def save_map(smap: SemanticMap, path: str | Path, *, exact: bool = False) -> Pat
     return atomic_write(path, lambda f: _write_npz(f, arrays))
 
 
-def _used_rows(smap: SemanticMap, name: str, buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(mask over the blocks' voxels of rows not all zero, those rows), read ``CHUNK_BLOCKS`` at a time."""
-    r3, ch = smap.voxels_per_block, smap.channels[name]
-    blocks = smap.attribute_view(name).reshape(-1, r3, ch) if smap.on_cpu else None
-    masks, parts = [], []
-    for s in range(0, len(buf), CHUNK_BLOCKS):
-        if blocks is not None:  # whole blocks at once: one copy of r3 * ch floats each
-            rows = blocks[buf[s:s + CHUNK_BLOCKS]].reshape(-1, ch)
-        else:
-            rows = smap.read_attribute(name, (buf[s:s + CHUNK_BLOCKS, None] * r3 + np.arange(r3)).reshape(-1))
-        used = rows.any(axis=1)
-        masks.append(used)
-        parts.append(rows[used])
-    return (np.concatenate(masks) if masks else np.zeros(0, dtype=bool),
-            np.concatenate(parts) if parts else np.zeros((0, ch), dtype=np.float32))
+class _UsedRows:
+    """An attribute's rows that are not all zeros, over ``buf``'s blocks: found in a first pass over the grid
+    (``bits``: the packed mask of those rows, and the dtype they are stored in), then read again and written
+    a chunk of ``CHUNK_BLOCKS`` blocks at a time (``chunks``), so saving never holds them all (the room's beta
+    rows alone are 130 MB)."""
+
+    def __init__(self, smap: SemanticMap, name: str, buf: np.ndarray, exact: bool):
+        self._smap, self._name, self._buf = smap, name, buf
+        bits, used_rows, top, integral = [], 0, 0.0, True
+        for rows in self._read():  # a chunk's voxels (but the last's) are a multiple of 8: its bits pack alone
+            used = rows.any(axis=1)
+            bits.append(np.packbits(used, bitorder=_BITS))
+            used_rows += int(used.sum())
+            if name == "weight" and used.any():
+                kept = rows[used]
+                top, integral = max(top, float(kept.max())), integral and np.array_equal(kept, np.round(kept))
+        self.bits = np.concatenate(bits) if bits else np.zeros(0, dtype=np.uint8)
+        self.shape = (used_rows, smap.channels[name])
+        self.dtype = np.dtype(np.float32)
+        if name == "weight" and used_rows and top < 65536 and integral:
+            self.dtype = np.dtype(np.uint16)
+        elif name in ("tsdf", "color") and not exact:
+            self.dtype = np.dtype(np.float16)
+
+    def _read(self) -> Any:
+        """The rows of every voxel of the blocks, ``CHUNK_BLOCKS`` blocks at a time."""
+        smap, r3, ch = self._smap, self._smap.voxels_per_block, self._smap.channels[self._name]
+        blocks = smap.attribute_view(self._name).reshape(-1, r3, ch) if smap.on_cpu else None
+        for s in range(0, len(self._buf), CHUNK_BLOCKS):
+            part = self._buf[s:s + CHUNK_BLOCKS]
+            if blocks is not None:  # whole blocks at once: one copy of r3 * ch floats each
+                yield blocks[part].reshape(-1, ch)
+            else:
+                yield smap.read_attribute(self._name, (part[:, None] * r3 + np.arange(r3)).reshape(-1))
+
+    def chunks(self) -> Any:
+        """The used rows, in the stored dtype, a chunk at a time."""
+        at = 0
+        for rows in self._read():
+            n = -(-len(rows) // 8)
+            used = np.unpackbits(self.bits[at:at + n], count=len(rows), bitorder=_BITS).view(bool)
+            at += n
+            yield rows[used].astype(self.dtype, copy=False)
 
 
-def _stored(name: str, rows: np.ndarray, exact: bool) -> np.ndarray:
-    """The rows of attribute ``name`` in the dtype they are stored in."""
-    if name == "weight" and len(rows) and rows.max() < 65536 and np.array_equal(rows, np.round(rows)):
-        return rows.astype(np.uint16)
-    if name in ("tsdf", "color") and not exact:
-        return rows.astype(np.float16)
-    return rows
-
-
-def _write_npz(f: Any, arrays: dict[str, np.ndarray]) -> None:
-    """An ``.npz`` (what ``np.load`` reads): float16 members stored, the rest deflated at ``DEFLATE_LEVEL``."""
+def _write_npz(f: Any, arrays: dict[str, np.ndarray | _UsedRows]) -> None:
+    """An ``.npz`` (what ``np.load`` reads): float16 members stored, the rest deflated at ``DEFLATE_LEVEL``;
+    ``_UsedRows`` members written a chunk at a time."""
     with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=DEFLATE_LEVEL,
                          allowZip64=True) as zf:
         for name, arr in arrays.items():
@@ -128,7 +150,14 @@ def _write_npz(f: Any, arrays: dict[str, np.ndarray]) -> None:
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
                 info.compress_type = zipfile.ZIP_STORED
             with zf.open(info, "w", force_zip64=True) as member:
-                np.lib.format.write_array(member, np.ascontiguousarray(arr), allow_pickle=False)
+                if isinstance(arr, _UsedRows):
+                    np.lib.format.write_array_header_1_0(member, {
+                        "descr": np.lib.format.dtype_to_descr(arr.dtype), "fortran_order": False,
+                        "shape": arr.shape})
+                    for part in arr.chunks():
+                        member.write(part.tobytes())
+                else:
+                    np.lib.format.write_array(member, np.ascontiguousarray(arr), allow_pickle=False)
 
 
 def load_shown(path: str | Path) -> tuple[SemanticMap | None, Any, Any, list | None]:

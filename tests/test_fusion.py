@@ -586,6 +586,34 @@ def test_a_compact_map_loads_to_the_same_map(tmp_path):
             assert np.array_equal(x[k], y[k]), k
 
 
+def test_saving_holds_a_chunk_of_the_rows_not_all_of_them(tmp_path, monkeypatch):
+    """save_map finds the used rows in one pass and writes them in a second, a chunk of blocks at a time: the
+    memory it allocates (numpy's, traced) stays well below the rows it writes, and the file is the same."""
+    import tracemalloc
+
+    from fusion import store
+    m = noisy_map()
+    whole = save_map(m, tmp_path / "whole.npz").read_bytes()
+    with np.load(tmp_path / "whole.npz") as z:
+        rows = sum(z[name].nbytes for name in m.channels)
+    monkeypatch.setattr(store, "CHUNK_BLOCKS", 4)
+    tracemalloc.start()
+    try:
+        path = save_map(m, tmp_path / "chunked.npz")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert path.read_bytes() == whole
+    assert peak < 0.5 * rows, (peak, rows)
+    odd = build(voxel_size=0.04, block_resolution=5)  # 125 voxels a block: chunks' masks end mid-byte
+    monkeypatch.setattr(store, "CHUNK_BLOCKS", 512)
+    whole = save_map(odd, tmp_path / "odd_whole.npz").read_bytes()
+    monkeypatch.setattr(store, "CHUNK_BLOCKS", 8)
+    assert save_map(odd, tmp_path / "odd.npz").read_bytes() == whole
+    sa, sb = voxel_table(odd), voxel_table(load_map(tmp_path / "odd.npz"))
+    assert np.array_equal(sa["beta"], sb["beta"]) and np.array_equal(sa["weight"], sb["weight"])
+
+
 def test_a_version_2_map_still_loads(tmp_path):
     """Maps written before the compact format (version 2: every member stored, float32) load as they were."""
     from fusion import store
