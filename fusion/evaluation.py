@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 UNKNOWN = 255
+CHUNK = 1 << 18
+"""Vertices projected at a time by ``GroundTruthViews.vertex_truth``."""
 
 
 @dataclass
@@ -38,7 +40,16 @@ class GroundTruthViews:
         return len(self.poses)
 
     def vertex_truth(self, vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
-        """(label (V,) uint8, 255 = unseen; instance (V,) int64, 0 = unknown) for world vertices."""
+        """(label (V,) uint8, 255 = unseen; instance (V,) int64, 0 = unknown) for world vertices, ``CHUNK``
+        vertices at a time (a room mesh's float64 temporaries were 150 MB at the export's peak)."""
+        vertices = np.asarray(vertices)
+        label = np.full(len(vertices), UNKNOWN, dtype=np.uint8)
+        inst = np.zeros(len(vertices), dtype=np.int64)
+        for s in range(0, len(vertices), CHUNK):
+            label[s:s + CHUNK], inst[s:s + CHUNK] = self._truth(vertices[s:s + CHUNK], tolerance)
+        return label, inst
+
+    def _truth(self, vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
         v = np.asarray(vertices, dtype=np.float64)
         label = np.full(len(v), UNKNOWN, dtype=np.uint8)
         inst = np.zeros(len(v), dtype=np.int64)

@@ -614,6 +614,21 @@ def test_saving_holds_a_chunk_of_the_rows_not_all_of_them(tmp_path, monkeypatch)
     assert np.array_equal(sa["beta"], sb["beta"]) and np.array_equal(sa["weight"], sb["weight"])
 
 
+def test_ground_truth_per_vertex_is_the_same_a_chunk_of_vertices_at_a_time(monkeypatch):
+    from fusion import evaluation
+    seq, frames = sequence()
+    views = evaluation.GroundTruthViews(seq.intrinsics.matrix(), keep_every=1)
+    for i, f in enumerate(frames):
+        views.add(i, f.pose, f.depth, f.labels, f.instances)
+    vertices = clean_map().extract_mesh().vertices
+    whole = views.vertex_truth(vertices, 3 * VOXEL)
+    monkeypatch.setattr(evaluation, "CHUNK", 1000)
+    chunked = views.vertex_truth(vertices, 3 * VOXEL)
+    assert len(vertices) > 3000 and np.mean(whole[0] != evaluation.UNKNOWN) > 0.9
+    for a, b in zip(whole, chunked):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_a_version_2_map_still_loads(tmp_path):
     """Maps written before the compact format (version 2: every member stored, float32) load as they were."""
     from fusion import store
