@@ -239,7 +239,7 @@ def semantic_update_compiled(smap: "SemanticMap", flat: np.ndarray, blocks: Fram
         vrows, vinst, n = kernels.update_probs(beta, flat, image, at, *args)
     if instances is not None:
         some = vinst > 0
-        fuse_majority(smap, vrows[some], vinst[some])
+        fuse_majority(smap, vrows[some], vinst[some], compiled=True)
     return int(n), len(vrows)
 
 

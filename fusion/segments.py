@@ -255,24 +255,37 @@ def integrate_instances(smap: "SemanticMap", rows: np.ndarray, instance: np.ndar
     return fuse_majority(smap, vrow[first], vinst[first])
 
 
-def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray) -> int:
+def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray, compiled: bool = False) -> int:
     """Fuse the frame's instance ``vinst`` (> 0) that most samples of each voxel (grid rows ``vrow``, no
     repeats, any order) carry into the voxels' segments (``Segments.associate``, ``fuse_label``); returns
-    the voxels relabelled."""
+    the voxels relabelled. ``compiled`` (CPU maps) reads and writes the voxels in place through
+    ``fusion.kernels`` (``segment_roots``, ``fuse_segment_labels``)."""
     if not len(vrow):
         return 0
-    stored = smap.read_attribute("segment", vrow)
     table = smap.segments
+    if compiled:
+        from fusion import kernels
+
+        segment = smap.attribute_view("segment")
+        current = kernels.segment_roots(segment, vrow, table.parent)
+        return kernels.fuse_segment_labels(segment, vrow, current, vinst,
+                                           _lookup(table.associate(vinst, current), vinst),
+                                           np.float32(MAX_CONFIDENCE))
+    stored = smap.read_attribute("segment", vrow)
     current = table.resolve(stored[:, 0].astype(np.int64))
-    mapping = table.associate(vinst, current)
-    lookup = np.zeros(int(vinst.max()) + 1, dtype=np.int64)
-    for m, s in mapping.items():
-        lookup[m] = s
-    new = lookup[vinst]
+    new = _lookup(table.associate(vinst, current), vinst)[vinst]
     ok = new > 0
     ids, conf = fuse_label(current[ok], stored[ok, 1], new[ok])
     smap.write_attribute("segment", vrow[ok], np.stack([ids, conf], axis=1).astype(np.float32))
     return int(ok.sum())
+
+
+def _lookup(mapping: dict[int, int], vinst: np.ndarray) -> np.ndarray:
+    """``associate``'s frame instance -> segment mapping as a table over the instance ids (0: none)."""
+    lookup = np.zeros(int(vinst.max()) + 1, dtype=np.int64)
+    for m, s in mapping.items():
+        lookup[m] = s
+    return lookup
 
 
 def _tally_segments(smap: "SemanticMap") -> tuple[np.ndarray, ...]:
