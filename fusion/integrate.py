@@ -176,7 +176,7 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
     voxels = _band_voxels(T_wc, s, lattice, pixels, np.take(depth.reshape(-1), at))
     compiled = _compiled(smap)
     flat = _voxel_rows(voxels, blocks, s.block_resolution,
-                       _label_bits(smap.k) if sem.labels is not None and not compiled else 0)
+                       _label_bits(smap.k) if sem.labels is not None and not compiled else 0, compiled)
     inst = None if instances is None else np.take(instances.reshape(-1), at)
     if compiled:
         return semantic_update_compiled(smap, flat, blocks, sem, at, probs, inst)
@@ -296,16 +296,17 @@ TABLE_CELLS = 1 << 24
 cells (64 MiB as int32; a frame's box usually has thousands), else by sorting."""
 
 
-def _voxel_rows(voxels: np.ndarray, blocks: FrameBlocks, res: int, spare_bits: int = 0) -> np.ndarray:
+def _voxel_rows(voxels: np.ndarray, blocks: FrameBlocks, res: int, spare_bits: int = 0,
+                compiled: bool = False) -> np.ndarray:
     """(n,) grid row of each voxel (3, n), negative where it is not in ``blocks``. Rows are int32 (faster
-    to sort) while shifting them left by ``spare_bits`` stays within int32, else int64."""
+    to sort) while shifting them left by ``spare_bits`` stays within int32, else int64. ``compiled`` looks
+    them up in one pass (``fusion.kernels.voxel_rows``) where the table is dense."""
     r3 = res ** 3
     top = int(blocks.buffer.max(initial=0)) + 1
     dtype = np.int32 if (top * r3) << spare_bits < 2 ** 31 else np.int64
-    block = voxels // res
-    local = voxels - block * res
-    low = np.minimum(block.min(axis=1), blocks.coords.min(axis=0, initial=2 ** 30)).astype(np.int64)
-    dims = np.maximum(block.max(axis=1), blocks.coords.max(axis=0, initial=-2 ** 30)) - low + 1
+    # the box of the voxels' blocks and the frame's (floor division keeps the order: no per-voxel pass)
+    low = np.minimum(voxels.min(axis=1) // res, blocks.coords.min(axis=0, initial=2 ** 30)).astype(np.int64)
+    dims = np.maximum(voxels.max(axis=1) // res, blocks.coords.max(axis=0, initial=-2 ** 30)) - low + 1
     cells = int(np.prod(dims))
     index = np.int64 if cells >= 2 ** 31 else np.int32
 
@@ -318,18 +319,23 @@ def _voxel_rows(voxels: np.ndarray, blocks: FrameBlocks, res: int, spare_bits: i
         c += b[2] - low[2]
         return c
 
-    cell, known = cell_of(block), cell_of(blocks.coords.T)
+    known = cell_of(blocks.coords.T)
     base = (blocks.buffer * r3).astype(dtype)
     if cells <= TABLE_CELLS:
         table = np.full(cells, -r3, dtype=dtype)
         table[known] = base
-        rows = np.take(table, cell)
+        if compiled:
+            return kernels.voxel_rows(voxels, table, low, dims.astype(np.int64), res)
+    block = voxels // res
+    if cells <= TABLE_CELLS:
+        rows = np.take(table, cell_of(block))
     else:
         order = np.argsort(known)
         known, base = known[order], base[order]
-        distinct, inverse = np.unique(cell, return_inverse=True)
+        distinct, inverse = np.unique(cell_of(block), return_inverse=True)
         at = np.minimum(np.searchsorted(known, distinct), len(known) - 1)
         rows = np.take(np.where(known[at] == distinct, base[at], dtype(-r3)), inverse)
+    local = voxels - block * res
     rows += local[0] + res * local[1] + res * res * local[2]
     return rows
 

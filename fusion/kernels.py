@@ -14,10 +14,11 @@ memory; the voxel's majority instance (the segments' input) comes from the same 
     beta_v <- beta_v (initial_beta if v has no evidence yet) + w e_v
     beta_v <- beta_v * min(1, cap / sum(beta_v)),   then floored at ``floor`` (float32's smallest normal)
 
-The voxels' segments are then fused in place as well (``segment_roots``, ``fuse_segment_labels``: the
-compiled ``fusion.segments.fuse_majority`` around the numpy ``Segments.associate``; 46 -> 18 ms a frame on
-the room at 640x480). Sums run in sample order, as the reference's do; the cap's row sum is sequential here and BLAS's there, so
-results agree to float32 rounding (tests compare them on random frames). Compiled once and cached on disk
+The samples' grid rows come from a dense table of the frame's blocks (``voxel_rows``), and the voxels'
+segments are fused in place as well (``segment_roots``, ``fuse_segment_labels``: the compiled
+``fusion.segments.fuse_majority`` around the numpy ``Segments.associate``; 46 -> 18 ms a frame on the room's
+frames at pixel stride 1). Sums run in sample order, as the reference's do; the cap's row sum is sequential
+here and BLAS's there, so results agree to float32 rounding (tests compare them on random frames). Compiled once and cached on disk
 (``cache=True``); ``nogil`` lets the pipeline's reader and segmenter threads run meanwhile.
 """
 from __future__ import annotations
@@ -38,10 +39,15 @@ def _group(rows, keep, block_slot, r3):  # pragma: no cover - compiled
     sample order).
 
     A counting sort in two levels, by block and then by voxel within the block, so every table it counts
-    in stays in cache, and the update then reads and writes the grid in memory order. One integer division
-    per sample (the rest are table look-ups: divisions cost tens of cycles)."""
+    in stays in cache, and the update then reads and writes the grid in memory order. One shift per sample
+    (one integer division where r3 is not a power of two; the rest are table look-ups: divisions cost tens
+    of cycles)."""
     n = rows.shape[0]
     period = keep.shape[0]
+    shift = 0
+    while (1 << shift) < r3:
+        shift += 1
+    pow2 = (1 << shift) == r3  # Open3D's usual 8^3: the block is a shift away, not a division
     m = 0
     for b in range(block_slot.shape[0]):
         m = max(m, block_slot[b] + 1)
@@ -60,7 +66,7 @@ def _group(rows, keep, block_slot, r3):  # pragma: no cover - compiled
         if not ok:
             block[s] = -1
             continue
-        q = r // r3
+        q = r >> shift if pow2 else r // r3
         j = block_slot[q]
         block[s] = j
         local[s] = r - q * r3
@@ -385,3 +391,28 @@ def fuse_segment_labels(segment, vrows, current, vinst, lookup, max_confidence):
         segment[row, 1] = np.float32(1.0) if switch else conf
         n += 1
     return n
+
+
+@njit(cache=True, nogil=True)
+def voxel_rows(voxels, table, low, dims, res):  # pragma: no cover - compiled
+    """``fusion.integrate._voxel_rows`` by its dense table: the grid row of each integer voxel (3, n), from
+    ``table`` (the row of each block's first voxel, -res^3 where the frame has no block) over the box of
+    blocks from ``low`` with ``dims`` that holds every voxel's block."""
+    n = voxels.shape[1]
+    out = np.empty(n, dtype=table.dtype)
+    shift = 0
+    while (1 << shift) < res:
+        shift += 1
+    if (1 << shift) == res:  # Open3D's usual 8: an arithmetic shift floors as // does, a mask gives the rest
+        mask = res - 1
+        for i in range(n):
+            x, y, z = voxels[0, i], voxels[1, i], voxels[2, i]
+            cell = (((x >> shift) - low[0]) * dims[1] + ((y >> shift) - low[1])) * dims[2] + ((z >> shift) - low[2])
+            out[i] = table[cell] + (x & mask) + ((y & mask) << shift) + ((z & mask) << (2 * shift))
+        return out
+    for i in range(n):
+        x, y, z = voxels[0, i], voxels[1, i], voxels[2, i]
+        bx, by, bz = x // res, y // res, z // res
+        cell = ((bx - low[0]) * dims[1] + (by - low[1])) * dims[2] + (bz - low[2])
+        out[i] = table[cell] + (x - bx * res) + res * (y - by * res) + res * res * (z - bz * res)
+    return out

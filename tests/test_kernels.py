@@ -49,7 +49,8 @@ def build(monkeypatch, compiled: bool, kind: str, seed: int, **settings) -> Sema
 
 @pytest.mark.parametrize("kind, seed, settings", [("labels", 1, {}), ("probs", 2, {}),
                                                   ("labels", 3, {"semantic_band": 0.02, "pixel_stride": 1}),
-                                                  ("probs", 4, {"semantic_band": 0.01, "pixel_stride": 2})])
+                                                  ("probs", 4, {"semantic_band": 0.01, "pixel_stride": 2}),
+                                                  ("labels", 5, {"block_resolution": 5})])
 def test_compiled_update_equals_the_numpy_reference_on_random_frames(monkeypatch, kind, seed, settings):
     ref = voxel_table(build(monkeypatch, False, kind, seed, **settings))
     fast = voxel_table(build(monkeypatch, True, kind, seed, **settings))
