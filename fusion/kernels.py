@@ -7,8 +7,9 @@ semantic_update_numpy``, through ``inference.dirichlet.add_class_shares`` / ``ad
 kernels do the same without sorting: the samples are grouped by a counting sort in two levels (by the
 frame's block, ``block_slot`` numbering the frame's blocks in buffer order, then by voxel within the block),
 and each observed voxel's k values are read and written once, in memory order, in place in the grid's own
-memory; the voxel's majority instance (the segments' input) comes from the same grouping. Per voxel v with samples S_v (seed paper eq. 4 and the preset's cap, as
-``inference.dirichlet.add_vision_evidence`` documents it):
+memory; the voxel's majority instance (the segments' input) comes from the same grouping. Per voxel v with
+samples S_v (seed paper eq. 4 and the preset's cap, as ``inference.dirichlet.add_vision_evidence`` documents
+it):
 
     e_v = mean over s in S_v of the sample's evidence (one-hot label or normalised probabilities)
     beta_v <- beta_v (initial_beta if v has no evidence yet) + w e_v
@@ -18,8 +19,9 @@ The samples' grid rows come from a dense table of the frame's blocks (``voxel_ro
 segments are fused in place as well (``segment_roots``, ``fuse_segment_labels``: the compiled
 ``fusion.segments.fuse_majority`` around the numpy ``Segments.associate``; 46 -> 18 ms a frame on the room's
 frames at pixel stride 1). Sums run in sample order, as the reference's do; the cap's row sum is sequential
-here and BLAS's there, so results agree to float32 rounding (tests compare them on random frames). Compiled once and cached on disk
-(``cache=True``); ``nogil`` lets the pipeline's reader and segmenter threads run meanwhile.
+here and BLAS's there, so results agree to float32 rounding (tests compare them on random frames). Compiled
+once and cached on disk (``cache=True``); ``nogil`` lets the pipeline's reader and segmenter threads run
+meanwhile.
 """
 from __future__ import annotations
 
@@ -157,8 +159,8 @@ def update_labels(beta, rows, labels, instance, block_slot, r3, initial, weight,
                   floor):  # pragma: no cover - compiled
     """Label samples: sample s has grid row ``rows[s]`` (negative: none) and label ``labels[s % len(labels)]``
     (< k); each voxel gets the share of each label among its samples as evidence. ``instance`` (per pixel
-    like ``labels``, or empty) gives each voxel the instance most of its samples carry. Returns (the voxels' grid rows, their
-    instance ids: 0 = none)."""
+    like ``labels``, or empty) gives each voxel the instance most of its samples carry. Returns (the voxels'
+    grid rows, their instance ids: 0 = none)."""
     k = beta.shape[1]
     keep = np.ones(labels.shape[0], dtype=np.bool_)
     vrows, start, members = _group(rows, keep, block_slot, r3)
