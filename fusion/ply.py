@@ -44,7 +44,7 @@ def _vertex_dtype(mesh: SemanticMesh) -> tuple[np.dtype, list[tuple[str, np.ndar
             raise InputError(f"PLY property {name!r}: expected ({n},) values, got {v.shape}")
         if v.dtype.newbyteorder("<").str[1:] not in _NAMES:
             raise InputError(f"PLY property {name!r}: unsupported dtype {v.dtype}")
-        cols.append((name, v.astype(v.dtype.newbyteorder("<"))))
+        cols.append((name, v.astype(v.dtype.newbyteorder("<"), copy=False)))
     return np.dtype([(c, a.dtype) for c, a in cols]), cols
 
 
@@ -68,10 +68,10 @@ def write_ply(path: str | Path, mesh: SemanticMesh) -> Path:
     lines += [f"element face {len(face)}", "property list uchar int vertex_indices", "end_header"]
     header = ("\n".join(lines) + "\n").encode("ascii")
 
-    def write(f) -> None:
+    def write(f) -> None:  # the arrays' own bytes: no copy of a room mesh's 170 MB
         f.write(header)
-        f.write(vertex.tobytes())
-        f.write(face.tobytes())
+        f.write(vertex.view(np.uint8))
+        f.write(face.view(np.uint8))
 
     return atomic_write(path, write)
 
