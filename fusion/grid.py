@@ -220,8 +220,13 @@ class SemanticMap:
         return beta, has
 
     def has_class_evidence(self) -> bool:
-        """Whether any voxel holds class evidence (a stored beta; a map fused without a segmenter has none)."""
-        return bool((self._rows("beta")[:, 0] > 0).any())
+        """Whether any voxel holds class evidence (a stored beta; a map fused without a segmenter has none).
+        CPU maps are scanned a million rows at a time, stopping at the first with evidence (a whole scan of
+        the room's grid takes 0.35 s)."""
+        if not self.on_cpu:
+            return bool((self._rows("beta")[:, 0] > 0).any())
+        first = self.attribute_view("beta")[:, 0]
+        return any(bool((first[s:s + (1 << 20)] > 0).any()) for s in range(0, len(first), 1 << 20))
 
     # -- sizes ----------------------------------------------------------------------------------------------
 

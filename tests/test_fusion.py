@@ -353,6 +353,14 @@ def test_pixel_probes_touch_the_surface_of_the_extracted_mesh(room_walk):
     assert agree >= 0.995 * rays, (agree, rays)
 
 
+@pytest.mark.parametrize("row", [0, 4096 * 512 - 1])  # in the first and in the last million rows scanned
+def test_class_evidence_is_found_wherever_it_lies_in_the_grid(row):
+    m = SemanticMap(LIB, block_count=4096)
+    assert not m.has_class_evidence()
+    m.write_attribute("beta", np.array([row]), np.ones((1, m.k), dtype=np.float32))
+    assert m.has_class_evidence()
+
+
 def test_missed_ray_changes_nothing():
     m = build(voxel_size=0.02)
     before = voxel_table(m)
