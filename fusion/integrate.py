@@ -321,13 +321,14 @@ def _voxel_rows(voxels: np.ndarray, blocks: FrameBlocks, res: int, spare_bits: i
 
     known = cell_of(blocks.coords.T)
     base = (blocks.buffer * r3).astype(dtype)
-    if cells <= TABLE_CELLS:
+    dense = cells <= TABLE_CELLS
+    if dense:
         table = np.full(cells, -r3, dtype=dtype)
         table[known] = base
         if compiled:
             return kernels.voxel_rows(voxels, table, low, dims.astype(np.int64), res)
     block = voxels // res
-    if cells <= TABLE_CELLS:
+    if dense:
         rows = np.take(table, cell_of(block))
     else:
         order = np.argsort(known)

@@ -139,6 +139,14 @@ def _update(beta, acc, row, initial, weight, cap, floor):  # pragma: no cover - 
 
 
 @njit(cache=True, nogil=True)
+def _root(parent, s):  # pragma: no cover - compiled
+    """The root of segment ``s`` in the union-find ``parent`` table (``Segments.resolve`` for one id)."""
+    while parent[s] != s:
+        s = parent[s]
+    return s
+
+
+@njit(cache=True, nogil=True)
 def _majority(members, a, b, instance):  # pragma: no cover - compiled
     """The instance id (> 0) most of the pixels members[a:b] carry (ties: the smallest id); 0 if none."""
     best, best_n = 0, 0
@@ -283,9 +291,7 @@ def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, paren
             has[c] = False
             if row >= 0:
                 has[c] = beta[row, 0] > 0
-                s = np.int64(segment[row, 0])
-                while parent[s] != s:
-                    s = parent[s]
+                s = _root(parent, np.int64(segment[row, 0]))
             if has[c]:
                 acc = np.float32(0.0)
                 for j in range(k):
@@ -346,8 +352,7 @@ def voxel_tallies(beta, segment, weight, parent, blocks, r3, initial):  # pragma
             s = np.int64(segment[row, 0])
             if s <= 0 or not weight[row, 0] > 0:
                 continue
-            while parent[s] != s:
-                s = parent[s]
+            s = _root(parent, s)
             counts[s] += 1
             top, best = 0, -1.0
             for c in range(k):
@@ -366,10 +371,7 @@ def segment_roots(segment, vrows, parent):  # pragma: no cover - compiled
     """The root segment (``Segments.resolve``) of the segment id stored at each grid row ``vrows``."""
     out = np.empty(vrows.shape[0], dtype=np.int64)
     for i in range(vrows.shape[0]):
-        s = np.int64(segment[vrows[i], 0])
-        while parent[s] != s:
-            s = parent[s]
-        out[i] = s
+        out[i] = _root(parent, np.int64(segment[vrows[i], 0]))
     return out
 
 

@@ -220,8 +220,9 @@ def _query_chunk(smap: "SemanticMap", points: np.ndarray) -> QueryResult:
 
 
 def compiles(smap: "SemanticMap") -> bool:
-    """Whether ``query`` and the summary tallies can take the compiled path: numba present, a CPU map, no drag recorded (touch
-    evidence reaches whole surfaces, so the vision beliefs alone are the answer only without drags)."""
+    """Whether ``query`` and the summary tallies can take the compiled path: numba present, a CPU map, no drag
+    recorded (touch evidence reaches whole surfaces, so the vision beliefs alone are the answer only without
+    drags)."""
     return kernels is not None and smap.on_cpu and not len(smap.segments.drag_segment)
 
 
