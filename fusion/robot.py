@@ -1,6 +1,7 @@
 """Touch as a robot would: a few short drags per map segment, chosen from the map alone, then scored.
 
-``touch_segments`` decides from the map only (never from ground truth): every segment of at least
+``touch_segments`` decides from the map only (never from ground truth), the same for one map and one random
+generator whatever order Open3D keeps the map's blocks in: every segment of at least
 ``min_segment_voxels(smap)`` observed voxels gets ``DRAGS`` drags at random voxels of it within a voxel of
 the surface, each moved onto the surface by the probe. The drags are spread over the segment's surfaces (its
 voxels by the class vision sees, ``fusion.segments.surface_key``: what one drag speaks for) of that size too,
@@ -49,6 +50,8 @@ def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.ra
     """Drag every segment large enough (see the module docstring); returns one record per drag made (a contact
     that missed the surface measured nothing and is not one): segment, contact point, the probe's mode."""
     seg, flat, voxels = voxel_segments(smap)
+    order = np.lexsort(voxels.T[::-1])  # voxels by coordinates: Open3D's block order differs from run to run
+    seg, flat, voxels = seg[order], flat[order], voxels[order]
     ids, counts = np.unique(seg, return_counts=True)
     size = min_segment_voxels(smap)
     surface = np.abs(smap.read_attribute("tsdf", flat)[:, 0] * smap.settings.sdf_trunc) <= smap.settings.voxel_size

@@ -304,3 +304,29 @@ def test_a_segments_drags_go_round_its_looks_and_none_is_lost_on_a_look_off_the_
     assert [(len(g), m) for g, m in _surfaces(look, near, 50, 3)] == [(21, 3)]  # no look that large: all as one
     near[10:16] = False  # look 1 has no voxel near the surface: its drag goes to the largest
     assert [(len(g), m) for g, m in _surfaces(look, near, 5, 3)] == [(10, 2), (5, 1)]
+
+
+def test_the_robots_drags_do_not_depend_on_the_order_open3d_keeps_the_voxels_in(tmp_path, monkeypatch):
+    """One map and one random generator give the same drags whatever order the map's voxels come in (Open3D's
+    block buffer order differs between two runs that fuse the same frames)."""
+    from fusion import robot
+    from fusion.store import load_map, save_map
+    from scenes.synthetic.groundtruth import friction_truth
+
+    seq, frames = board()
+    m = SemanticMap(LIB, voxel_size=0.02)
+    for f in frames:
+        m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose, instances=f.instances)
+    save_map(m, tmp_path / "board.npz")
+
+    def friction_at(point: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return friction_truth(LIB.materials[int(seq.scene.closest(point[None])[0][0])], rng, 20)[1]
+
+    def contacts() -> np.ndarray:
+        drags = robot.touch_segments(load_map(tmp_path / "board.npz"), friction_at, np.random.default_rng(3))
+        return np.array([d["point"] for d in drags])
+
+    first = contacts()
+    monkeypatch.setattr(robot, "voxel_segments", lambda smap: tuple(a[::-1] for a in voxel_segments(smap)))
+    assert len(first) >= 6
+    np.testing.assert_allclose(contacts(), first)
