@@ -3,19 +3,14 @@ holds two materials.
 
 The seed averages SegFormer's distributions over each mask. A mask that spans two objects (a floor mask that
 takes in a mat lying on it) then gives the smaller one the larger one's class. ``class_regions`` splits a
-region by the per-pixel top class wherever a class holds at least ``MIN_CLASS_SHARE`` of the region, or, below
-that share, wherever its pixels form a connected piece of at least ``MIN_PIECE_SHARE`` of the image (a
-table's thin legs inside the floor's mask: a small share of the mask, but one solid piece); the rest are the
-classifier's scattered errors and are averaged away into the region's dominant class. Both were chosen on
-held-out random scenes and rooms (``random-room:70001-70006``, ``random:7001-7004``, 6 frames each, pooled
-mIoU): with the earlier models 0.913 without averaging, 0.937 averaging whole masks, 0.953 with the split at
-0.1 (0.941 at 0.03, 0.947 at 0.2); with the current ones 0.9567 with the share alone, 0.9613 with pieces of
-100 pixels at 320x240 (0.9555 at 50, 0.9602 at 200; keeping every class of 100-400 pixels in a region,
-connected or not: 0.9601-0.9610).
+region by the per-pixel top class wherever a class holds at least ``MIN_CLASS_SHARE`` of the region; smaller
+shares are the classifier's scattered errors and are averaged away into the region's dominant class. The
+share was chosen on held-out random scenes and rooms (``random-room:70001-70006``, ``random:7001-7004``,
+6 frames each): mIoU 0.913 without averaging, 0.937 averaging whole masks, 0.953 with the split at 0.1
+(0.941 at 0.03, 0.947 at 0.2).
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from segmentation.fastsam import box_slices
@@ -35,18 +30,12 @@ def mask_regions(masks: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 MIN_CLASS_SHARE = 0.1
 """A class that is the top class of at least this share of a region's pixels keeps a region of its own."""
-MIN_PIECE_SHARE = 100 / (320 * 240)
-"""Below that share, a connected piece of a class of at least this share of the image's pixels (100 at
-320x240) keeps a region of its own too."""
 
 
-def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = MIN_CLASS_SHARE,
-                  piece: float = MIN_PIECE_SHARE) -> np.ndarray:
+def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = MIN_CLASS_SHARE) -> np.ndarray:
     """``regions`` (H×W, -1 = none) split by the per-pixel top class ``top`` (H×W, < k): pixels of a class that
-    holds at least ``share`` of their region form a region of their own, and so does each class's part of a
-    region lying in 8-connected pieces of at least ``piece`` of the image's pixels (a piece crossing into
-    another region counts its pixels in each apart); the others join the region's dominant class. Returns
-    H×W int32 region indices (-1 where ``regions`` is)."""
+    holds at least ``share`` of their region form a region of their own, the others join the region's dominant
+    class. Returns H×W int32 region indices (-1 where ``regions`` is)."""
     r, t = regions.ravel(), top.ravel().astype(np.int64)
     n = int(r.max()) + 1
     if n == 0:
@@ -57,37 +46,11 @@ def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = M
     kept = counts >= share * counts.sum(axis=1, keepdims=True)
     kept[np.arange(n), dominant] = True
     r0 = np.maximum(r, 0)
-    own = inside & kept[r0, t]
-    own |= inside & _in_pieces(regions, top, ~own & inside, max(1, int(np.ceil(piece * r.size))))
-    key = r0 * k + np.where(own, t, dominant[r0])
+    key = r0 * k + np.where(kept[r0, t], t, dominant[r0])
     present = np.zeros(n * k, dtype=bool)
     present[key[inside]] = True
     index = (np.cumsum(present) - 1).astype(np.int32)  # the keys in use, numbered in order
     return np.where(inside, index[key], -1).reshape(regions.shape).astype(np.int32)
-
-
-def _in_pieces(regions: np.ndarray, top: np.ndarray, candidate: np.ndarray, size: int) -> np.ndarray:
-    """(H*W,) whether each ``candidate`` pixel (flat) lies, with the candidates of its class and region, in an
-    8-connected piece (of its class's candidates) of at least ``size`` pixels within its region."""
-    out = np.zeros(candidate.shape, dtype=bool)
-    w = regions.shape[1]
-    everywhere = np.flatnonzero(candidate)
-    of = top.ravel()[everywhere]
-    classes, counts = np.unique(of, return_counts=True)
-    regions_at = regions.ravel()[everywhere].astype(np.int64)
-    n = int(regions_at.max(initial=0)) + 1
-    for c in classes[counts >= size].tolist():
-        sel = of == c
-        at = everywhere[sel]
-        y, x = np.divmod(at, w)
-        y0, x0 = int(y.min()), int(x.min())
-        crop = np.zeros((int(y.max()) - y0 + 1, int(x.max()) - x0 + 1), dtype=np.uint8)
-        crop[y - y0, x - x0] = 1
-        _, piece = cv2.connectedComponents(crop, connectivity=8)
-        pieces = piece[y - y0, x - x0].astype(np.int64) * n + regions_at[sel]
-        _, inverse, sizes = np.unique(pieces, return_inverse=True, return_counts=True)
-        out[at[sizes[inverse] >= size]] = True
-    return out
 
 
 def average_in_regions(probs: np.ndarray, regions: np.ndarray) -> np.ndarray:

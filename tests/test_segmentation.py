@@ -14,7 +14,7 @@ from inference.library import default_library
 from segmentation import FastSAM, LabelMap, SegFormer, Segmenter, dms_label_map
 from segmentation.evaluation import apparent_labels, class_iou, confusion, instance_matching, mask_quality, mean_iou
 from segmentation.fastsam import PAD_VALUE, box_iou, cxcywh_to_xyxy, decode, letterbox, nms, postprocess
-from segmentation.regions import MIN_CLASS_SHARE, MIN_PIECE_SHARE, average_in_regions, class_regions, mask_regions
+from segmentation.regions import MIN_CLASS_SHARE, average_in_regions, class_regions, mask_regions
 from segmentation.segformer import IMAGENET_MEAN, IMAGENET_STD, pixel_values, probabilities
 
 from model_files import S, constant_fastsam, hand_built, pooling_segformer, rect, save_model
@@ -177,32 +177,21 @@ def test_regions_go_to_the_smallest_mask_and_are_averaged() -> None:
 
 
 def test_a_mask_holding_two_materials_is_split_and_scattered_errors_join_its_main_class() -> None:
-    """A floor mask that takes in a mat and a table's leg: the mat's class (over ``MIN_CLASS_SHARE`` of the
-    mask) and the leg (a small share, but one connected piece of ``MIN_PIECE_SHARE`` of the image) keep their
-    own regions; stray pixels of a third class and a blob of the leg's class smaller than a piece are averaged
-    into the floor."""
-    h, w = 240, 320
-    regions = np.full((h, w), -1, dtype=np.int32)
-    regions[:, :280] = 0  # one mask, 67,200 px
-    top = np.zeros((h, w), dtype=np.int64)
-    top[160:, :120] = 1  # the mat: 9,600 px = 14% of the mask
-    top[10:90, 200:202] = 2  # a leg: 160 px in one piece, 0.24% of the mask
-    top[20:28, 240:250] = 2  # a blob of the leg's class: 80 px, under a piece
-    top[0, 0] = top[0, 5] = 3  # two stray pixels
-    piece = MIN_PIECE_SHARE * h * w
-    assert 9600 / 67200 > MIN_CLASS_SHARE > 160 / 67200 and 80 < piece < 160
-    split = class_regions(regions, top, k=4)
-    assert (split[:, 280:] == -1).all()
-    assert len(np.unique(split[top == 1])) == 1 and split[200, 10] != split[100, 100]
-    assert len(np.unique(split[10:90, 200:202])) == 1 and split[50, 200] not in (split[100, 100], split[200, 10])
-    assert split[0, 0] == split[0, 5] == split[24, 245] == split[100, 100]
-    probs = np.eye(4, dtype=np.float32)[top]
+    """A floor mask that takes in a mat: the mat's class keeps its own region; a few stray pixels of a third
+    class (under ``MIN_CLASS_SHARE`` of the mask) are averaged into the floor."""
+    regions = np.full((10, 10), -1, dtype=np.int32)
+    regions[:, :8] = 0  # one mask, 80 px
+    top = np.zeros((10, 10), dtype=np.int64)
+    top[6:, :4] = 1  # the mat: 16 px = 20% of the mask
+    top[0, 0] = top[0, 5] = 2  # two stray pixels (2.5%)
+    assert 2 / 80 < MIN_CLASS_SHARE < 16 / 80
+    split = class_regions(regions, top, k=3)
+    assert (split[:, 8:] == -1).all()
+    assert len(np.unique(split[top == 1])) == 1 and split[7, 1] != split[1, 1]
+    assert split[0, 0] == split[0, 5] == split[1, 1]
+    probs = np.eye(3, dtype=np.float32)[top]
     out = average_in_regions(probs, split).argmax(axis=2)
-    assert (out[top == 1] == 1).all() and (out[10:90, 200:202] == 2).all()
-    rest = np.ones((h, w), dtype=bool)
-    rest[top == 1] = False
-    rest[10:90, 200:202] = False
-    assert (out[:, :280][rest[:, :280]] == 0).all()
+    assert (out[top == 1] == 1).all() and (out[:, :8][top[:, :8] != 1] == 0).all()
 
 
 # ---------------------------------------------------------------------------------------------------------------
