@@ -3,7 +3,7 @@
 ``write_outputs(run, folder)`` writes ``mesh.ply`` (class colours and per-vertex semantics),
 ``mesh_friction.ply`` (the same surface coloured by friction mean), ``map.npz`` (the whole map),
 ``render.png`` (three panels: material, friction, colour), ``trajectory.txt`` when the camera was tracked,
-and last ``summary.json``, which ``summary(run, mesh)`` builds. Every file is written atomically.
+and last ``summary.json``, which ``summary`` builds. Every file is written atomically.
 """
 from __future__ import annotations
 
@@ -57,13 +57,14 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
             out / "render.png", cameras=smap.cameras) if render and len(mesh.triangles) else None
         write_ply(out / "mesh.ply", mesh)
         write_ply(out / "mesh_friction.ply", friction)
+        accuracy = mesh_label_accuracy(run, mesh)  # numpy, beside the picture that VTK draws without the GIL
         for job in (saved, picture):
             if job is not None:
                 job.result()
         counted = tallies.result()
     if run.tracked:
         write_trajectory(out / "trajectory.txt", run)
-    result = summary(run, mesh, export_seconds=time.perf_counter() - t0, tallies=counted)
+    result = summary(run, mesh, counted, accuracy, time.perf_counter() - t0)
     atomic_write(out / "summary.json", lambda f: f.write((json.dumps(result, indent=1) + "\n").encode()))
     return result
 
@@ -94,22 +95,20 @@ def map_tallies(smap: "SemanticMap", compiled: bool = True) -> dict:
             "segments": segment_summary(smap, SUMMARY_MIN_VOXELS, tuple(tallies))}
 
 
-def summary(run: "MapRun", mesh: SemanticMesh | None = None, export_seconds: float = 0.0,
-            tallies: dict | None = None) -> dict:
+def summary(run: "MapRun", mesh: SemanticMesh, tallies: dict, accuracy: float | None,
+            export_seconds: float) -> dict:
     """What ``summary.json`` holds: materials, frames used and skipped, voxels and vertices per material,
-    label accuracy against the recording's label images (when it has them), the map's segments (id, voxels,
-    label, confidence, drags), probes, timings, fps, and
-    what is known of the input and the settings. ``tallies``: the map's ``map_tallies`` if already counted."""
+    label accuracy against the recording's label images (``accuracy``, the mesh's ``mesh_label_accuracy``), the
+    map's segments (id, voxels, label, confidence, drags; ``tallies``, the map's ``map_tallies``), probes,
+    timings, fps, and what is known of the input and the settings."""
     smap = run.map
-    mesh = smap.extract_mesh("class") if mesh is None else mesh
-    tallies = map_tallies(smap) if tallies is None else tallies
     secs = dict(run.seconds, export=export_seconds)
     return {
         "materials": smap.library.names,
         "frames": {"total": len(run.sequence.frames), "used": len(run.used), "skipped": run.skipped},
         "voxels": {"allocated": smap.block_count() * smap.voxels_per_block, "by_material": tallies["by_material"]},
         "vertices": {"total": int(len(mesh.vertices)), "by_material": vertex_counts(mesh, smap.library)},
-        "label_accuracy": mesh_label_accuracy(run, mesh),
+        "label_accuracy": accuracy,
         "segments": tallies["segments"],
         "tracked": run.tracked,
         "probes": run.probes,
