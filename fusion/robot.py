@@ -2,7 +2,7 @@
 
 ``touch_segments`` decides from the map only (never from ground truth), the same for one map and one random
 generator whatever order Open3D keeps the map's blocks in: every segment of at least
-``min_segment_voxels(smap)`` observed voxels gets ``DRAGS`` drags at random voxels of it within a voxel of
+``min_segment_voxels`` observed voxels gets ``DRAGS`` drags at random voxels of it within a voxel of
 the surface, each moved onto the surface by the probe. The drags are spread over the segment's surfaces (its
 voxels by the class vision sees, ``fusion.segments.surface_key``: what one drag speaks for) of that size too,
 largest first, one each in turn, so a mask that took in a second object's look still has it touched; a
@@ -38,11 +38,10 @@ ATTEMPTS = 3
 """Contacts tried per drag wanted: a contact off the observed surface is a miss, and the robot tries another."""
 
 
-def min_segment_voxels(smap: "SemanticMap") -> int:
-    """The size below which a segment is not worth touching, from the map: ``MIN_SEGMENT_SHARE`` of its
-    segmented voxels, at least ``MIN_SEGMENT_VOXELS``."""
-    seg, _, _ = voxel_segments(smap)
-    return max(MIN_SEGMENT_VOXELS, int(MIN_SEGMENT_SHARE * len(seg)))
+def min_segment_voxels(segmented: int) -> int:
+    """The size below which a segment is not worth touching, in a map of ``segmented`` observed voxels with a
+    segment: ``MIN_SEGMENT_SHARE`` of them, at least ``MIN_SEGMENT_VOXELS``."""
+    return max(MIN_SEGMENT_VOXELS, int(MIN_SEGMENT_SHARE * segmented))
 
 
 def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.random.Generator], np.ndarray],
@@ -53,7 +52,7 @@ def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.ra
     order = np.lexsort(voxels.T[::-1])  # voxels by coordinates: Open3D's block order differs from run to run
     seg, flat, voxels = seg[order], flat[order], voxels[order]
     ids, counts = np.unique(seg, return_counts=True)
-    size = min_segment_voxels(smap)
+    size = min_segment_voxels(len(seg))
     surface = np.abs(smap.read_attribute("tsdf", flat)[:, 0] * smap.settings.sdf_trunc) <= smap.settings.voxel_size
     look = class_probabilities(smap.read_beta(flat)[0].astype(np.float64)).argmax(axis=1)
     out = []
