@@ -8,7 +8,9 @@ kept when it stays). Then the maps:
 Each scene ``random:SEED`` (a quarter of its objects wear another material's look) is rendered at 320x240,
 mapped with the bundled ONNX models (the mask model's instances become segments) and touched by
 ``fusion.robot.touch_segments``: every segment large enough gets at most 3 drags of 20 consecutive held-out
-samples of the material actually under each contact. Scored per object against the scene's surfaces:
+samples of the material actually under each contact, ``REALIZATIONS`` times (each realization of the
+robot's random contacts on a fresh copy of the map: a trial is an object in one realization). Scored per
+object against the scene's surfaces:
 - camouflaged objects corrected: at least 90% of their vertices carry the true class after touch;
 - correctly seen objects kept: of those whose vertices were mostly right before, at least 95% unchanged;
 - spill: of the objects no drag touched, the share of their vertices whose label changed;
@@ -22,14 +24,17 @@ that the map split over two segments can get more: those trials count as not cor
 """
 from __future__ import annotations
 
+import tempfile
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 
 from fusion.demo import CORRECTED, KEPT
 from fusion.pipeline import map_sequence
 from fusion.robot import DRAG_SAMPLES, DRAGS, score_objects, touch_segments
+from fusion.store import load_map, save_map
 from inference.library import default_library
 from inference.touch import TouchModel
 from scenes import make_scene
@@ -50,28 +55,36 @@ PAIR_SEEDS_FROM = 6000
 drag allocation)."""
 TRIALS = 400
 WIDTH, HEIGHT, FRAMES = 320, 240, 40
+REALIZATIONS = 3
+"""Realizations of the robot's drags per map (where it touches is random): one realization's shares moved by
+several points with nothing but the order of the voxels changed (spill 0.65% in one, 5.2% in another)."""
 
 
-def run_scene(seed: int, segmenter, library) -> list[dict]:
+def run_scene(seed: int, segmenter, library, realizations: int = REALIZATIONS) -> list[dict]:
+    """Per object of ``random:SEED`` and per realization of the robot's drags (its generator seeded with
+    (seed, realization), each on a fresh copy of the map): the ``score_objects`` row with the object's
+    materials."""
     seq = make_scene(f"random:{seed}", noise=True, frames=FRAMES, width=WIDTH, height=HEIGHT)
     run = map_sequence(seq, segmenter=segmenter, library=library, voxel_size=0.01)
-    smap = run.map
     truth = seq.scene.closest
-    before = smap.extract_mesh("class")
-    rng = np.random.default_rng(seed)
+    before = run.map.extract_mesh("class")
+    objects = {o["id"]: o for o in seq.instances}
 
     def friction_at(point: np.ndarray, r: np.random.Generator) -> np.ndarray:
         return friction_truth(library.materials[int(truth(point[None])[0][0])], r, DRAG_SAMPLES)[1]
 
-    drags = touch_segments(smap, friction_at, rng)
-    after = smap.extract_mesh("class")
-    objects = {o["id"]: o for o in seq.instances}
     rows = []
-    for r in score_objects(before, after, truth, drags, 0.03):
-        o = objects.get(r["instance"])
-        if o is not None:
-            rows.append(dict(r, seed=seed, true_name=o["true_material"], look=o["looks_like"],
-                             camouflaged=o["true_material"] != o["looks_like"]))
+    with tempfile.TemporaryDirectory() as tmp:
+        untouched = save_map(run.map, Path(tmp) / "map.npz", exact=True)
+        for k in range(realizations):
+            smap = run.map if k == 0 else load_map(untouched)
+            drags = touch_segments(smap, friction_at, np.random.default_rng([seed, k]))
+            after = smap.extract_mesh("class")
+            for r in score_objects(before, after, truth, drags, 0.03):
+                o = objects.get(r["instance"])
+                if o is not None:
+                    rows.append(dict(r, seed=seed, realization=k, true_name=o["true_material"],
+                                     look=o["looks_like"], camouflaged=o["true_material"] != o["looks_like"]))
     return rows
 
 
@@ -97,7 +110,8 @@ def pair_rows(segmenter, library) -> list[dict]:
         target = {} if true == "hard_rubber" else {"target": ">= 90", "ok": float(np.mean(ok)) >= 0.9}
         out.append({"name": f"maps: {true} seen as {look}, corrected", "value": 100 * float(np.mean(ok)),
                     "unit": "%", **target,
-                    "note": f"{sum(ok)}/{len(ok)} objects in scenes {seeds[0]}-{seeds[-1]} (the first {len(seeds)} "
+                    "note": f"{sum(ok)}/{len(ok)} trials ({len(ok) // REALIZATIONS} objects x {REALIZATIONS} "
+                            f"realizations of the drags) in scenes {seeds[0]}-{seeds[-1]} (the first {len(seeds)} "
                             "with the pair from seed " + f"{PAIR_SEEDS_FROM}): " + ", ".join(
                                 f"{r['before']:.0%}->{r['after']:.0%} ({r['drags']})" for r in trials)})
     return out
@@ -156,6 +170,11 @@ def model_rows(library) -> list[dict]:
     return out
 
 
+def spill_of(rows: list[dict]) -> float:
+    """Share of the rows' vertices (objects no drag touched) whose label changed."""
+    return sum(r["changed"] * r["vertices"] for r in rows) / max(sum(r["vertices"] for r in rows), 1)
+
+
 def run() -> list[dict]:
     from segmentation import Segmenter
 
@@ -173,22 +192,31 @@ def run() -> list[dict]:
     kept = [r["changed"] <= 1 - KEPT for r in seen]
     unmeasured = [m.name for m in library.materials if not m.measured]
     kept_measured = [r["changed"] <= 1 - KEPT for r in seen if r["true_name"] not in unmeasured]
-    spill = sum(r["changed"] * r["vertices"] for r in untouched) / max(sum(r["vertices"] for r in untouched), 1)
+    spill = spill_of(untouched)
     n = f"{len(SEEDS)} random scenes ({SEEDS[0]}-{SEEDS[-1]}), {WIDTH}x{HEIGHT}, {FRAMES} frames, bundled models"
+
+    def each(share) -> str:
+        """A share over the rows, per realization of the drags."""
+        return "per realization " + " / ".join(f"{100 * share(k):.1f}%" for k in range(REALIZATIONS))
     out = head + [{"name": "camouflaged objects corrected (>= 90% of vertices true)",
                    "value": 100 * float(np.mean(corrected)),
-            "unit": "%", "note": f"{sum(corrected)}/{len(camo)}; at most {DRAGS} drags x {DRAG_SAMPLES} samples per "
-                                 f"segment; {n}; {seconds:.0f} s"},
+            "unit": "%", "note": f"{sum(corrected)}/{len(camo)} trials ({REALIZATIONS} realizations of the drags per "
+                                 f"map); at most {DRAGS} drags x {DRAG_SAMPLES} samples per "
+                                 f"segment; {n}; {seconds:.0f} s; " + each(
+                lambda k: np.mean([r["after"] >= CORRECTED for r in camo if r["realization"] == k]))},
            {"name": "correctly seen objects kept (>= 95% unchanged)", "value": 100 * float(np.mean(kept)),
             "unit": "%", "target": ">= 98", "ok": float(np.mean(kept)) >= 0.98,
-            "note": f"{sum(kept)}/{len(seen)} objects mostly right before touch"},
+            "note": f"{sum(kept)}/{len(seen)} trials of objects mostly right before touch; " + each(
+                lambda k: np.mean([r["changed"] <= 1 - KEPT for r in seen if r["realization"] == k]))},
            {"name": "  of them, objects of a measured material", "value": 100 * float(np.mean(kept_measured)),
             "unit": "%", "note": f"{sum(kept_measured)}/{len(kept_measured)}; the others ("
                                  f"{', '.join(unmeasured)}) have a hand-chosen friction prior that touch cannot "
                                  f"confirm; not kept: " + ", ".join(f"{r['true_name']} {r['changed']:.0%}" for r in seen
                                                                     if r["changed"] > 1 - KEPT)},
            {"name": "spill: vertices of untouched objects that changed", "value": 100 * spill, "unit": "%",
-            "target": "<= 1", "ok": spill <= 0.01, "note": f"{len(untouched)} objects no drag touched"}]
+            "target": "<= 1", "ok": spill <= 0.01, "note": f"{len(untouched)} trials of objects no drag touched; "
+                                                            + each(lambda k: spill_of([r for r in untouched
+                                                                                      if r["realization"] == k]))}]
     touched_camo = [r for r in camo if r["drags"] > 0]
     out.append({"name": "camouflaged objects with a drag on them, corrected", "unit": "%",
                 "value": 100 * float(np.mean([r["after"] >= CORRECTED for r in touched_camo])) if touched_camo else 0.0,
