@@ -420,3 +420,38 @@ def voxel_rows(voxels, table, low, dims, res):  # pragma: no cover - compiled
         cell = ((bx - low[0]) * dims[1] + (by - low[1])) * dims[2] + (bz - low[2])
         out[i] = table[cell] + (x - bx * res) + res * (y - by * res) + res * res * (z - bz * res)
     return out
+
+
+# -- saving a map (``fusion.store``): the used rows of an attribute, read in place ---------------------------
+
+@njit(cache=True, nogil=True)
+def used_rows(rows, blocks, r3):  # pragma: no cover - compiled
+    """(len(blocks) * r3,) bool: whether each voxel of the blocks (buffer indices, in order; voxels in Open3D's
+    local order) has a row of ``rows`` (N, channels) that is not all zeros (numpy's ``any``: NaN counts)."""
+    ch = rows.shape[1]
+    out = np.zeros(blocks.shape[0] * r3, dtype=np.bool_)
+    for i in range(blocks.shape[0]):
+        first = blocks[i] * r3
+        for v in range(r3):
+            for c in range(ch):
+                if rows[first + v, c] != 0:
+                    out[i * r3 + v] = True
+                    break
+    return out
+
+
+@njit(cache=True, nogil=True)
+def gather_rows(rows, blocks, r3, used):  # pragma: no cover - compiled
+    """(used.sum(), channels) copy of the rows of ``rows`` of the blocks' voxels that ``used`` (as
+    ``used_rows`` gives it) marks, in that order."""
+    ch = rows.shape[1]
+    out = np.empty((np.count_nonzero(used), ch), dtype=rows.dtype)
+    at = 0
+    for i in range(blocks.shape[0]):
+        first = blocks[i] * r3
+        for v in range(r3):
+            if used[i * r3 + v]:
+                for c in range(ch):
+                    out[at, c] = rows[first + v, c]
+                at += 1
+    return out

@@ -44,6 +44,7 @@ from inference.presets import Preset
 from scenes.formats.files import atomic_write
 from fusion.grid import DEFAULT_BLOCK_COUNT, SemanticMap, attribute_channels
 from fusion.ng_store import NG_NAMES, SparseNormalGamma
+from fusion.query import kernels
 from fusion.segments import Segments
 from fusion.settings import MapSettings
 
@@ -98,17 +99,19 @@ class _UsedRows:
     """An attribute's rows that are not all zeros, over ``buf``'s blocks: found in a first pass over the grid
     (``bits``: the packed mask of those rows, and the dtype they are stored in), then read again and written
     a chunk of ``CHUNK_BLOCKS`` blocks at a time (``chunks``), so saving never holds them all (the room's beta
-    rows alone are 130 MB)."""
+    rows alone are 130 MB). On a CPU map both passes read the grid in place (``fusion.kernels.used_rows`` and
+    ``gather_rows``: saving the room's map took 4.2 s, 2.9 of them numpy's block copies, ``any`` and masks)."""
 
     def __init__(self, smap: SemanticMap, name: str, buf: np.ndarray, exact: bool):
         self._smap, self._name, self._buf = smap, name, buf
+        self._view = smap.attribute_view(name) if smap.on_cpu and kernels is not None else None
         bits, used_rows, top, integral = [], 0, 0.0, True
-        for rows in self._read():  # a chunk's voxels (but the last's) are a multiple of 8: its bits pack alone
-            used = rows.any(axis=1)
+        for part in self._parts():  # a chunk's voxels (but the last's) are a multiple of 8: its bits pack alone
+            used = self._used(part)
             bits.append(np.packbits(used, bitorder=_BITS))
             used_rows += int(used.sum())
             if name == "weight" and used.any():
-                kept = rows[used]
+                kept = self._gather(part, used)
                 top, integral = max(top, float(kept.max())), integral and np.array_equal(kept, np.round(kept))
         self.bits = np.concatenate(bits) if bits else np.zeros(0, dtype=np.uint8)
         self.shape = (used_rows, smap.channels[name])
@@ -118,25 +121,35 @@ class _UsedRows:
         elif name in ("tsdf", "color") and not exact:
             self.dtype = np.dtype(np.float16)
 
-    def _read(self) -> Any:
-        """The rows of every voxel of the blocks, ``CHUNK_BLOCKS`` blocks at a time."""
-        smap, r3, ch = self._smap, self._smap.voxels_per_block, self._smap.channels[self._name]
-        blocks = smap.attribute_view(self._name).reshape(-1, r3, ch) if smap.on_cpu else None
-        for s in range(0, len(self._buf), CHUNK_BLOCKS):
-            part = self._buf[s:s + CHUNK_BLOCKS]
-            if blocks is not None:  # whole blocks at once: one copy of r3 * ch floats each
-                yield blocks[part].reshape(-1, ch)
-            else:
-                yield smap.read_attribute(self._name, (part[:, None] * r3 + np.arange(r3)).reshape(-1))
+    def _parts(self) -> Any:
+        """``buf``'s blocks, ``CHUNK_BLOCKS`` at a time."""
+        return (self._buf[s:s + CHUNK_BLOCKS] for s in range(0, len(self._buf), CHUNK_BLOCKS))
+
+    def _rows(self, part: np.ndarray) -> np.ndarray:
+        """The rows of every voxel of the blocks ``part`` (a copy)."""
+        r3 = self._smap.voxels_per_block
+        return self._smap.read_attribute(self._name, (part[:, None] * r3 + np.arange(r3)).reshape(-1))
+
+    def _used(self, part: np.ndarray) -> np.ndarray:
+        """Whether each voxel of the blocks ``part`` has a row that is not all zeros."""
+        if self._view is not None:
+            return kernels.used_rows(self._view, part, self._smap.voxels_per_block)
+        return self._rows(part).any(axis=1)
+
+    def _gather(self, part: np.ndarray, used: np.ndarray) -> np.ndarray:
+        """The rows of the blocks ``part`` that ``used`` marks."""
+        if self._view is not None:
+            return kernels.gather_rows(self._view, part, self._smap.voxels_per_block, used)
+        return self._rows(part)[used]
 
     def chunks(self) -> Any:
         """The used rows, in the stored dtype, a chunk at a time."""
-        at = 0
-        for rows in self._read():
-            n = -(-len(rows) // 8)
-            used = np.unpackbits(self.bits[at:at + n], count=len(rows), bitorder=_BITS).view(bool)
+        at, r3 = 0, self._smap.voxels_per_block
+        for part in self._parts():
+            n = -(-len(part) * r3 // 8)
+            used = np.unpackbits(self.bits[at:at + n], count=len(part) * r3, bitorder=_BITS).view(bool)
             at += n
-            yield rows[used].astype(self.dtype, copy=False)
+            yield self._gather(part, used).astype(self.dtype, copy=False)
 
 
 def _write_npz(f: Any, arrays: dict[str, np.ndarray | _UsedRows]) -> None:

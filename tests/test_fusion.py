@@ -622,6 +622,21 @@ def test_saving_holds_a_chunk_of_the_rows_not_all_of_them(tmp_path, monkeypatch)
     assert np.array_equal(sa["beta"], sb["beta"]) and np.array_equal(sa["weight"], sb["weight"])
 
 
+def test_saving_reads_the_grid_in_place_and_writes_the_file_numpy_writes(tmp_path, monkeypatch):
+    """The compiled passes over the grid (``fusion.kernels.used_rows`` and ``gather_rows``) give the file the
+    numpy reference (block copies, ``any`` and masks) gives, for 8^3 and odd 5^3 blocks, chunks ending
+    mid-block-list included."""
+    from fusion import store
+    for name, m in (("noisy", noisy_map()), ("odd", build(voxel_size=0.04, block_resolution=5))):
+        for chunk in (512, 8):
+            monkeypatch.setattr(store, "CHUNK_BLOCKS", chunk)
+            compiled = save_map(m, tmp_path / f"{name}_{chunk}.npz").read_bytes()
+            with monkeypatch.context() as patch:
+                patch.setattr(store, "kernels", None)
+                reference = save_map(m, tmp_path / f"{name}_{chunk}_numpy.npz").read_bytes()
+            assert compiled == reference, (name, chunk)
+
+
 def test_ground_truth_per_vertex_is_the_same_a_chunk_of_vertices_at_a_time(monkeypatch):
     from fusion import evaluation
     seq, frames = sequence()
