@@ -283,25 +283,50 @@ def cluster(vertices: np.ndarray, triangles: np.ndarray,
     return first, tri[keep]
 
 
-def _render_view(pv, panel: Panel, reduced: tuple[np.ndarray, np.ndarray], size: tuple[int, int],
-                 view: View) -> np.ndarray:
-    """(h, w, 3) uint8 off-screen render of the panel's mesh, reduced to ``reduced`` (``cluster``'s kept
-    vertices and triangles), and its markers from ``view``."""
-    plotter = pv.Plotter(off_screen=True, window_size=size, border=False)
-    plotter.set_background(BACKGROUND)
-    kept, triangles = reduced
-    if len(triangles):
-        plotter.add_mesh(to_polydata(panel.vertices[kept], triangles, panel.colors[kept]), scalars="rgb", rgb=True,
-                         smooth_shading=False, lighting=True)
-    if panel.markers is not None and len(panel.markers):
-        plotter.add_mesh(pv.PolyData(np.asarray(panel.markers, dtype=np.float64)), color="black",
-                         point_size=10, render_points_as_spheres=True)
-    plotter.camera_position = view
-    plotter.camera.view_angle = VIEW_ANGLE_DEG
-    plotter.reset_camera_clipping_range()
-    image = np.asarray(plotter.screenshot(return_img=True))[..., :3]
-    plotter.close()
-    return image
+class _Views:
+    """One off-screen plotter that draws the panels one after the other. Consecutive panels of one reduced
+    mesh share its actor: only its colours change (drawing the room's three panels took 2.1 s with a plotter
+    and an actor each, most of it setting them up)."""
+
+    def __init__(self, pv):
+        self._pv = pv
+        self._plotter = pv.Plotter(off_screen=True, border=False)
+        self._plotter.set_background(BACKGROUND)
+        self._mesh = self._markers = None
+        self._key: tuple[int, int] | None = None
+
+    def draw(self, panel: Panel, key: tuple[int, int], reduced: tuple[np.ndarray, np.ndarray],
+             size: tuple[int, int], view: View) -> np.ndarray:
+        """(h, w, 3) uint8 render of the panel's mesh, reduced to ``reduced`` (``cluster``'s kept vertices and
+        triangles of the mesh ``key`` names), and its markers, seen from ``view``."""
+        plotter, kept = self._plotter, reduced[0]
+        if tuple(plotter.render_window.GetSize()) != tuple(size):
+            plotter.render_window.SetSize(*size)  # not pyvista's setter, which draws the old scene at the new size
+        if key != self._key:
+            if self._mesh is not None:
+                plotter.remove_actor(self._mesh)
+            self._mesh, self._key = None, key
+            if len(reduced[1]):
+                self._mesh = plotter.add_mesh(to_polydata(panel.vertices[kept], reduced[1], panel.colors[kept]),
+                                              scalars="rgb", rgb=True, smooth_shading=False, lighting=True)
+        elif self._mesh is not None:
+            drawn = self._mesh.mapper.dataset
+            drawn.point_data[drawn.point_data.active_scalars_name][:] = panel.colors[kept]
+            drawn.Modified()
+        if self._markers is not None:
+            plotter.remove_actor(self._markers)
+            self._markers = None
+        if panel.markers is not None and len(panel.markers):
+            self._markers = plotter.add_mesh(self._pv.PolyData(np.asarray(panel.markers, dtype=np.float64)),
+                                             color="black", point_size=10, render_points_as_spheres=True)
+        plotter.camera_position = view
+        plotter.camera.view_angle = VIEW_ANGLE_DEG
+        plotter.reset_camera_clipping_range()
+        plotter.render()  # the first screenshot draws by itself, later ones only after a render
+        return np.asarray(plotter.screenshot(return_img=True))[..., :3]
+
+    def close(self) -> None:
+        self._plotter.close()
 
 
 def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, int] = (640, 520),
@@ -339,11 +364,16 @@ def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, 
     else:
         view = view_from_mesh(points, triangles, aspect)
     canvas = Image.new("RGB", (panel_size[0] * len(panels), panel_size[1]), BACKGROUND)
-    for i, (panel, (box, strip)) in enumerate(zip(panels, boxes)):
-        x = i * panel_size[0]
-        image = _render_view(pv, panel, reduced[i], (box.x1 - box.x0, box.y1 - box.y0), view)
-        canvas.paste(Image.fromarray(image), (x + box.x0, box.y0))
-        _draw_labels(canvas, panel, strip, x, panel_size[0])
+    views = _Views(pv)
+    try:
+        for i, (panel, (box, strip)) in enumerate(zip(panels, boxes)):
+            x = i * panel_size[0]
+            image = views.draw(panel, (id(panel.vertices), id(panel.triangles)), reduced[i],
+                               (box.x1 - box.x0, box.y1 - box.y0), view)
+            canvas.paste(Image.fromarray(image), (x + box.x0, box.y0))
+            _draw_labels(canvas, panel, strip, x, panel_size[0])
+    finally:
+        views.close()
     tmp = path.with_name(f".{path.name}.tmp.png")
     path.parent.mkdir(parents=True, exist_ok=True)
     canvas.save(tmp, format="PNG")

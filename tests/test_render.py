@@ -192,6 +192,30 @@ def test_view_from_cameras_looks_down_between_the_elevation_limits():
     assert (depth > 0).all() and np.abs(uv).max() <= 1.0
 
 
+def test_panels_of_one_mesh_each_show_their_own_colours_and_markers(tmp_path):
+    """Panels drawn one after the other by one plotter: the second panel of the same mesh (its colours
+    changed in place), a panel with a legend (a narrower view) and one of another mesh each show their own
+    colours, and markers only where their panel has them."""
+    scene = camera_world_scene()
+    blue = Panel(scene.vertices, scene.triangles, np.tile(FLOOR, (len(scene.vertices), 1)).astype(np.uint8), "a",
+                 markers=np.array([[-0.8, 0.9, 2.2]]))
+    red = Panel(scene.vertices, scene.triangles, np.tile(BOX, (len(scene.vertices), 1)).astype(np.uint8), "b",
+                [("x", (0, 0, 0))])
+    other = camera_world_scene()
+    panels = [blue, red, other, blue]
+    path = render_panels(panels, tmp_path / "r.png", SIZE, cameras=level_cameras())
+    img = np.asarray(Image.open(path).convert("RGB")).astype(np.int64)
+    views = []
+    for i, panel in enumerate(panels):
+        box, _ = panel_boxes(panel, SIZE)
+        views.append(img[box.y0:box.y1, i * SIZE[0] + box.x0:i * SIZE[0] + box.x1])
+    dark = [float((v.max(axis=-1) < 40).mean()) for v in views]
+    assert is_floor(views[0]).mean() > 0.1 and is_box(views[0]).mean() == 0 and dark[0] > 0
+    assert is_box(views[1]).mean() > 0.1 and is_floor(views[1]).mean() == 0 and dark[1] == 0
+    assert is_floor(views[2]).mean() > 0.1 and is_box(views[2]).mean() > 0.01 and dark[2] == 0
+    np.testing.assert_array_equal(views[3], views[0])
+
+
 # -- legends ------------------------------------------------------------------------------------------------------
 
 def test_legend_strip_never_covers_the_mesh(tmp_path):
