@@ -70,13 +70,13 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
 
 
 def _tallies_then_warm_up(smap: "SemanticMap", render: bool) -> dict:
-    """``map_tallies``, then (when a picture is due) pyvista's import, about 2 s, done while the mesh is
-    extracted rather than after it."""
-    from fusion.render import _pyvista
+    """``map_tallies``, then (when a picture is due) VTK's import, done while the mesh is extracted rather
+    than on the picture's path."""
+    from fusion.render import _vtk
 
     counted = map_tallies(smap)
     if render:
-        _pyvista()
+        _vtk()
     return counted
 
 

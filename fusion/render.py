@@ -1,4 +1,4 @@
-"""Pictures of meshes a person can look at: pyvista off-screen renders, one or several panels side by side.
+"""Pictures of meshes a person can look at: VTK off-screen renders, one or several panels side by side.
 
 Takes plain arrays (vertices (N, 3), triangles (M, 3), per-vertex colours (N, 3) uint8) so any mesh source
 can be shown. Without a display, VTK renders through OSMesa.
@@ -37,7 +37,7 @@ above)."""
 PICTURE_VERTICES = 100_000
 """Meshes with more vertices are clustered down to about this many before they are drawn (``cluster``): a
 470x494-pixel view shows no more (about two pixels a triangle); the room at 1 cm (1.06 M vertices) took 20 s
-to draw in full here, its three panels 4.3 s at 200k vertices and 3.6 s at 100k (pyvista's import apart)."""
+to draw in full here, its three panels 4.3 s at 200k vertices and 3.6 s at 100k (with pyvista, its import apart)."""
 BACKGROUND = (255, 255, 255)
 TEXT = (25, 25, 25)
 LEGEND_FILL = (242, 242, 242)
@@ -50,6 +50,10 @@ LEGEND_WIDTH = 170
 LEGEND_ROW = 22
 LEGEND_PAD = 8
 SWATCH = 14
+SPACING_SAMPLE = 65536
+"""``cluster`` takes the mesh's edge spacing as the median over about this many of its triangles."""
+MULTISAMPLES = 4
+"""Samples per pixel of the views' antialiasing."""
 
 
 class Box(NamedTuple):
@@ -183,29 +187,48 @@ def view_from_mesh(vertices: np.ndarray, triangles: np.ndarray, aspect: float = 
 
 # -- drawing ------------------------------------------------------------------------------------------------
 
-def _pyvista():
+def _vtk() -> None:
+    """Choose OSMesa when there is no display and load VTK's OpenGL back end; pictures are drawn with VTK
+    itself, not through pyvista's plotting module, whose import (with matplotlib's) took 1.8 s more."""
     if not os.environ.get("DISPLAY"):
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
-    import pyvista as pv
-
-    return pv
+    import vtkmodules.vtkRenderingOpenGL2  # noqa: F401 - registers the OpenGL render window and mappers
 
 
-def to_polydata(vertices: np.ndarray, triangles: np.ndarray, colors: np.ndarray | None = None):
-    """A pyvista PolyData of a triangle mesh, with per-vertex RGB under 'rgb'."""
-    pv = _pyvista()
-    faces = np.hstack([np.full((len(triangles), 1), 3, dtype=np.int64), np.asarray(triangles, dtype=np.int64)])
-    poly = pv.PolyData(np.asarray(vertices, dtype=np.float64), faces.ravel())
+def polydata(vertices: np.ndarray, triangles: np.ndarray | None = None, colors: np.ndarray | None = None):
+    """A vtkPolyData of points (as vertex cells without ``triangles``) or of a triangle mesh, with per-vertex
+    RGB (uint8) as its scalars, named 'rgb'."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+    from vtkmodules.vtkCommonCore import VTK_UNSIGNED_CHAR, vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    cells = np.arange(len(vertices)).reshape(-1, 1) if triangles is None else np.asarray(triangles).reshape(-1, 3)
+    points, lines = vtkPoints(), vtkCellArray()
+    points.SetData(numpy_to_vtk(vertices, deep=True))
+    offsets = np.arange(0, cells.size + 1, cells.shape[1], dtype=np.int64)
+    lines.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
+                  numpy_to_vtkIdTypeArray(np.ascontiguousarray(cells, dtype=np.int64).ravel(), deep=True))
+    poly = vtkPolyData()
+    poly.SetPoints(points)
+    if triangles is None:
+        poly.SetVerts(lines)
+    else:
+        poly.SetPolys(lines)
     if colors is not None:
-        poly.point_data["rgb"] = np.asarray(colors, dtype=np.uint8)
+        rgb = numpy_to_vtk(np.ascontiguousarray(colors, dtype=np.uint8).reshape(-1, 3), deep=True,
+                           array_type=VTK_UNSIGNED_CHAR)
+        rgb.SetName("rgb")
+        poly.GetPointData().SetScalars(rgb)
     return poly
 
 
 def show_window(panel: Panel) -> None:
     """Open a pyvista window on the panel's mesh (needs a display); returns when it is closed."""
-    pv = _pyvista()
+    import pyvista as pv
+
     plotter = pv.Plotter(title=panel.title or "touchmap")
-    plotter.add_mesh(to_polydata(panel.vertices, panel.triangles, panel.colors), scalars="rgb", rgb=True)
+    plotter.add_mesh(pv.wrap(polydata(panel.vertices, panel.triangles, panel.colors)), scalars="rgb", rgb=True)
     plotter.show()
 
 
@@ -271,62 +294,108 @@ def cluster(vertices: np.ndarray, triangles: np.ndarray,
     n = len(vertices)
     if n <= max_vertices or not len(triangles):
         return np.arange(n), np.asarray(triangles)
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    spacing = np.median(np.linalg.norm(vertices[triangles[:, 0]] - vertices[triangles[:, 1]], axis=1))
+    lo = np.array([vertices[:, a].min() for a in range(3)])  # a column at a time: 8x faster than axis=0 here
+    hi = np.array([vertices[:, a].max() for a in range(3)])
+    sample = triangles[::max(1, len(triangles) // SPACING_SAMPLE)]
+    spacing = np.median(np.linalg.norm(vertices[sample[:, 0]] - vertices[sample[:, 1]], axis=1))
     cell = max(float(spacing), 1e-9) * np.sqrt(n / max_vertices)
     dims = np.floor((hi - lo) / cell).astype(np.int64) + 1
     ijk = np.floor((vertices - lo) / cell).astype(np.int64)
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    if int(np.prod(dims)) <= 8 * n:  # a table over the cells: no sort
+        first = np.full(int(np.prod(dims)), n, dtype=np.int64)
+        np.minimum.at(first, key, np.arange(n))
+        used = first < n
+        first, inverse = first[used], (np.cumsum(used) - 1)[key]
+    else:
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     tri = inverse.reshape(-1)[triangles]
     keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
     return first, tri[keep]
 
 
 class _Views:
-    """One off-screen plotter that draws the panels one after the other. Consecutive panels of one reduced
-    mesh share its actor: only its colours change (drawing the room's three panels took 2.1 s with a plotter
-    and an actor each, most of it setting them up)."""
+    """One off-screen VTK window that draws the panels one after the other, lit by a light kit (key, fill,
+    back and head lights), each mesh flat-shaded in its vertex colours and drawn with 4x multisampling.
+    Consecutive panels of one reduced mesh share its actor: only its colours change (drawing the room's three
+    panels took 2.1 s with a pyvista plotter and an actor each, most of it setting them up)."""
 
-    def __init__(self, pv):
-        self._pv = pv
-        self._plotter = pv.Plotter(off_screen=True, border=False)
-        self._plotter.set_background(BACKGROUND)
+    def __init__(self):
+        from vtkmodules.vtkRenderingCore import vtkLightKit, vtkRenderer, vtkRenderWindow
+
+        _vtk()
+        self._renderer = vtkRenderer()
+        self._renderer.SetBackground(*(c / 255 for c in BACKGROUND))
+        vtkLightKit().AddLightsToRenderer(self._renderer)
+        self._window = vtkRenderWindow()
+        self._window.SetOffScreenRendering(True)
+        self._window.SetMultiSamples(MULTISAMPLES)
+        self._window.AddRenderer(self._renderer)
         self._mesh = self._markers = None
         self._key: tuple[int, int] | None = None
+
+    def _actor(self, poly, point_size: float = 0.0):
+        from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper
+
+        mapper = vtkPolyDataMapper()
+        mapper.SetInputData(poly)
+        actor = vtkActor()
+        actor.SetMapper(mapper)
+        if point_size:  # markers: black spheres
+            mapper.ScalarVisibilityOff()
+            actor.GetProperty().SetColor(0.0, 0.0, 0.0)
+            actor.GetProperty().SetPointSize(point_size)
+            actor.GetProperty().SetRenderPointsAsSpheres(True)
+        else:
+            mapper.SetColorModeToDirectScalars()
+            mapper.SetScalarModeToUsePointData()
+            actor.GetProperty().SetInterpolationToFlat()
+        self._renderer.AddActor(actor)
+        return actor
 
     def draw(self, panel: Panel, key: tuple[int, int], reduced: tuple[np.ndarray, np.ndarray],
              size: tuple[int, int], view: View) -> np.ndarray:
         """(h, w, 3) uint8 render of the panel's mesh, reduced to ``reduced`` (``cluster``'s kept vertices and
         triangles of the mesh ``key`` names), and its markers, seen from ``view``."""
-        plotter, kept = self._plotter, reduced[0]
-        if tuple(plotter.render_window.GetSize()) != tuple(size):
-            plotter.render_window.SetSize(*size)  # not pyvista's setter, which draws the old scene at the new size
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+        from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
+
+        kept, triangles = reduced
+        self._window.SetSize(*size)
         if key != self._key:
             if self._mesh is not None:
-                plotter.remove_actor(self._mesh)
+                self._renderer.RemoveActor(self._mesh)
             self._mesh, self._key = None, key
-            if len(reduced[1]):
-                self._mesh = plotter.add_mesh(to_polydata(panel.vertices[kept], reduced[1], panel.colors[kept]),
-                                              scalars="rgb", rgb=True, smooth_shading=False, lighting=True)
+            if len(triangles):
+                self._mesh = self._actor(polydata(panel.vertices[kept], triangles, panel.colors[kept]))
         elif self._mesh is not None:
-            drawn = self._mesh.mapper.dataset
-            drawn.point_data[drawn.point_data.active_scalars_name][:] = panel.colors[kept]
-            drawn.Modified()
+            poly = self._mesh.GetMapper().GetInput()
+            vtk_to_numpy(poly.GetPointData().GetScalars())[:] = panel.colors[kept]
+            poly.Modified()
         if self._markers is not None:
-            plotter.remove_actor(self._markers)
+            self._renderer.RemoveActor(self._markers)
             self._markers = None
         if panel.markers is not None and len(panel.markers):
-            self._markers = plotter.add_mesh(self._pv.PolyData(np.asarray(panel.markers, dtype=np.float64)),
-                                             color="black", point_size=10, render_points_as_spheres=True)
-        plotter.camera_position = view
-        plotter.camera.view_angle = VIEW_ANGLE_DEG
-        plotter.reset_camera_clipping_range()
-        plotter.render()  # the first screenshot draws by itself, later ones only after a render
-        return np.asarray(plotter.screenshot(return_img=True))[..., :3]
+            self._markers = self._actor(polydata(panel.markers), point_size=10)
+        camera = self._renderer.GetActiveCamera()
+        eye, focal, up = view
+        camera.SetPosition(*eye)
+        camera.SetFocalPoint(*focal)
+        camera.SetViewUp(*up)
+        camera.SetViewAngle(VIEW_ANGLE_DEG)
+        self._renderer.ResetCameraClippingRange()
+        self._window.Render()
+        grab = vtkWindowToImageFilter()
+        grab.SetInput(self._window)
+        grab.SetInputBufferTypeToRGB()
+        grab.ReadFrontBufferOff()
+        grab.ShouldRerenderOff()  # the window was just drawn
+        grab.Update()
+        w, h, _ = grab.GetOutput().GetDimensions()
+        return vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars()).reshape(h, w, 3)[::-1].copy()
 
     def close(self) -> None:
-        self._plotter.close()
+        self._window.Finalize()
 
 
 def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, int] = (640, 520),
@@ -341,7 +410,6 @@ def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, 
     once in the framing."""
     from PIL import Image
 
-    pv = _pyvista()
     path = Path(path)
     boxes = [panel_boxes(p, panel_size) for p in panels]
     aspect = min((v.x1 - v.x0) / (v.y1 - v.y0) for v, _ in boxes)
@@ -364,7 +432,7 @@ def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, 
     else:
         view = view_from_mesh(points, triangles, aspect)
     canvas = Image.new("RGB", (panel_size[0] * len(panels), panel_size[1]), BACKGROUND)
-    views = _Views(pv)
+    views = _Views()
     try:
         for i, (panel, (box, strip)) in enumerate(zip(panels, boxes)):
             x = i * panel_size[0]

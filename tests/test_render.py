@@ -335,3 +335,30 @@ def test_pictures_of_large_meshes_are_clustered_to_about_the_vertex_budget():
     assert ((tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])).all()
     small, same = cluster(v[:100], t[:10], max_vertices=4000)
     assert np.array_equal(small, np.arange(100)) and np.array_equal(same, t[:10])
+
+
+def test_clustering_keeps_the_first_vertex_of_each_cell_whether_the_cells_fit_a_table_or_not():
+    """The cells' first vertices and the triangles over them are those a sort by cell gives, for a sphere
+    (its cells fit a table) and for the same sphere beside a far copy of it (too many empty cells between:
+    the sort itself runs)."""
+    import open3d as o3d
+    from fusion.render import cluster
+
+    sphere = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=60)
+    v, t = np.asarray(sphere.vertices), np.asarray(sphere.triangles)
+    rng = np.random.default_rng(0)
+    order = rng.permutation(len(v))  # vertices in no particular order, so "first" matters
+    v, t = v[order], np.argsort(order)[t]
+    far = (np.concatenate([v, v + 500.0]), np.concatenate([t, t + len(v)]))
+    for verts, tris in ((v, t), far):
+        budget = len(verts) // 6
+        kept, tri = cluster(verts, tris, max_vertices=budget)
+        lo, hi = verts.min(axis=0), verts.max(axis=0)
+        sample = tris[::max(1, len(tris) // 65536)]
+        cell = np.median(np.linalg.norm(verts[sample[:, 0]] - verts[sample[:, 1]], axis=1)) * np.sqrt(len(verts) / budget)
+        ijk = np.floor((verts - lo) / cell).astype(np.int64)
+        _, first, inverse = np.unique(ijk, axis=0, return_index=True, return_inverse=True)
+        expect = inverse.reshape(-1)[tris]
+        expect = expect[(expect[:, 0] != expect[:, 1]) & (expect[:, 1] != expect[:, 2]) & (expect[:, 0] != expect[:, 2])]
+        np.testing.assert_array_equal(kept, first)
+        np.testing.assert_array_equal(tri, expect)
