@@ -256,16 +256,27 @@ def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, paren
     total = np.empty(8, dtype=np.float32)
     has = np.empty(8, dtype=np.bool_)
     rows = np.empty(8, dtype=np.int64)
-    base = np.empty(3, dtype=np.int64)
-    frac = np.empty(3)
+    # Per axis and corner bit: the corner's block (relative to lo), its place in the block and its factor,
+    # found once a point (one floor division an axis instead of one per corner and axis, the kernel's cost).
+    block = np.empty((3, 2), dtype=np.int64)
+    place = np.empty((3, 2), dtype=np.int64)
+    factor = np.empty((3, 2))
+    stride = np.array([1, res, res * res], dtype=np.int64)
     init_total = np.float32(0.0)
     for c in range(k):
         init_total += initial[c]
     for i in range(n):
         for ax in range(3):
             g = points[i, ax] / voxel_size
-            base[ax] = np.int64(np.floor(g))
-            frac[ax] = g - base[ax]
+            v = np.int64(np.floor(g))
+            f = g - v
+            blk = v // res  # floor division, as numpy's for negative coordinates
+            block[ax, 0], place[ax, 0], factor[ax, 0] = blk - lo[ax], v - blk * res, 1.0 - f
+            if place[ax, 0] + 1 < res:
+                block[ax, 1], place[ax, 1] = block[ax, 0], place[ax, 0] + 1
+            else:
+                block[ax, 1], place[ax, 1] = block[ax, 0] + 1, 0
+            factor[ax, 1] = f
         any_has = False
         best, best_score = 0, -1.0
         for c in range(8):
@@ -275,13 +286,11 @@ def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, paren
             inside = True
             for ax in range(3):
                 bit = (c >> ax) & 1
-                w *= frac[ax] if bit else 1.0 - frac[ax]
-                v = base[ax] + bit
-                blk = v // res  # floor division, as numpy's for negative coordinates
-                b = blk - lo[ax]
+                w *= factor[ax, bit]
+                b = block[ax, bit]
                 inside = inside and 0 <= b < dims[ax]
                 cell = cell * dims[ax] + b
-                local += (v - blk * res) * res ** ax
+                local += place[ax, bit] * stride[ax]
             t[c] = w
             row = -1
             if inside and table[cell] >= 0:

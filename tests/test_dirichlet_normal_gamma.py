@@ -87,6 +87,24 @@ def test_predictive_is_the_student_t_of_the_normal_gamma():
     assert predictive_logpdf(x, a[0], kappa[0], b[0], gamma[0]) == pytest.approx(ref, rel=1e-12)
 
 
+def test_mixture_moments_of_shared_components_are_those_of_per_element_ones():
+    """Elements sharing the k components (parameters (k,): the matrix-product forms) have the mean and
+    variance that the same components given per element ((n, k)) have, with p summing to one or not; an
+    infinite component variance (b <= 1) still gives infinity where it is used."""
+    a, kappa, b, gamma = _ng()
+    rng = np.random.default_rng(3)
+    p = rng.dirichlet(np.ones(3), size=50)
+    for probs in (p, 0.7 * p):
+        each = [np.broadcast_to(x, probs.shape) for x in (a, kappa, b, gamma)]
+        np.testing.assert_allclose(friction_mean(probs, a), friction_mean(probs, each[0]), rtol=1e-14)
+        np.testing.assert_allclose(friction_variance(probs, a, kappa, b, gamma), friction_variance(probs, *each),
+                                   rtol=1e-12)
+    heavy = b.copy()
+    heavy[1] = 0.8
+    v = friction_variance(np.array([[0.5, 0.5, 0.0], [0.5, 0.0, 0.5]]), a, kappa, heavy, gamma)
+    assert np.isinf(v[0]) and np.isfinite(v[1])
+
+
 def test_mixture_pdf_integrates_to_one_and_matches_mean_and_variance():
     a, kappa, b, gamma = _ng()
     p = np.array([0.5, 0.3, 0.2])
