@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusion.query import kernels
+
 UNKNOWN = 255
 CHUNK = 1 << 18
 """Vertices projected at a time by ``GroundTruthViews.vertex_truth``."""
@@ -39,12 +41,24 @@ class GroundTruthViews:
     def __len__(self) -> int:
         return len(self.poses)
 
-    def vertex_truth(self, vertices: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
-        """(label (V,) uint8, 255 = unseen; instance (V,) int64, 0 = unknown) for world vertices, ``CHUNK``
-        vertices at a time (a room mesh's float64 temporaries were 150 MB at the export's peak)."""
+    def vertex_truth(self, vertices: np.ndarray, tolerance: float,
+                     compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(label (V,) uint8, 255 = unseen; instance (V,) int64, 0 = unknown) for world vertices: compiled, a
+        view at a time over all of them (``fusion.kernels.view_truth``; the room mesh's 1.4 M vertices took
+        2.4 s in numpy), or by the numpy reference ``CHUNK`` vertices at a time (a room mesh's float64
+        temporaries were 150 MB at the export's peak), which ``compiled=False`` forces. The two agree but
+        where a vertex projects within rounding of a pixel's edge or of the tolerance (their sums run in
+        different orders)."""
         vertices = np.asarray(vertices)
         label = np.full(len(vertices), UNKNOWN, dtype=np.uint8)
         inst = np.zeros(len(vertices), dtype=np.int64)
+        if compiled and kernels is not None:
+            todo = np.ones(len(vertices), dtype=bool)
+            none = np.zeros((0, 0), dtype=np.int64)
+            for T, depth, lab, ins in zip(self.poses, self.depths, self.labels, self.instances):
+                kernels.view_truth(vertices, todo, T, self.K, depth.astype(np.float32), lab,
+                                   none if ins is None else ins, tolerance, UNKNOWN, label, inst)
+            return label, inst
         for s in range(0, len(vertices), CHUNK):
             label[s:s + CHUNK], inst[s:s + CHUNK] = self._truth(vertices[s:s + CHUNK], tolerance)
         return label, inst

@@ -464,3 +464,39 @@ def gather_rows(rows, blocks, r3, used):  # pragma: no cover - compiled
                     out[at, c] = rows[first + v, c]
                 at += 1
     return out
+
+
+# -- label accuracy (``fusion.evaluation``): vertices seen by a kept view -----------------------------------
+
+@njit(cache=True, nogil=True)
+def view_truth(vertices, todo, T, K, depth, labels, instances, tolerance, unknown, label_out,
+               inst_out):  # pragma: no cover - compiled
+    """``fusion.evaluation.GroundTruthViews._truth`` for one kept view, in place: each vertex still ``todo``
+    is moved into the camera (x_c = R^T (v - t), T = [R t] camera-to-world), projected with ``K`` to the
+    nearest pixel (u, r) = (rint(fx x / z + cx), rint(fy y / z + cy)); seen where z > 0, the pixel lies in the
+    image, its ``depth`` is positive and within ``tolerance`` of z and its label is not ``unknown``: the vertex
+    takes the pixel's label (and instance, where ``instances`` has rows) and is no longer todo."""
+    h, w = labels.shape
+    with_instances = instances.shape[0] > 0
+    for i in range(vertices.shape[0]):
+        if not todo[i]:
+            continue
+        d0 = np.float64(vertices[i, 0]) - T[0, 3]
+        d1 = np.float64(vertices[i, 1]) - T[1, 3]
+        d2 = np.float64(vertices[i, 2]) - T[2, 3]
+        x = d0 * T[0, 0] + d1 * T[1, 0] + d2 * T[2, 0]
+        y = d0 * T[0, 1] + d1 * T[1, 1] + d2 * T[2, 1]
+        z = d0 * T[0, 2] + d1 * T[1, 2] + d2 * T[2, 2]
+        if not z > 0:
+            continue
+        u = np.rint(K[0, 0] * x / z + K[0, 2])
+        r = np.rint(K[1, 1] * y / z + K[1, 2])
+        if not (0 <= u < w and 0 <= r < h):
+            continue
+        ui, ri = np.int64(u), np.int64(r)
+        d = np.float64(depth[ri, ui])
+        if d > 0 and abs(d - z) < tolerance and labels[ri, ui] != unknown:
+            label_out[i] = labels[ri, ui]
+            if with_instances:
+                inst_out[i] = instances[ri, ui]
+            todo[i] = False

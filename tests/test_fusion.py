@@ -644,12 +644,30 @@ def test_ground_truth_per_vertex_is_the_same_a_chunk_of_vertices_at_a_time(monke
     for i, f in enumerate(frames):
         views.add(i, f.pose, f.depth, f.labels, f.instances)
     vertices = clean_map().extract_mesh().vertices
-    whole = views.vertex_truth(vertices, 3 * VOXEL)
+    whole = views.vertex_truth(vertices, 3 * VOXEL, compiled=False)
     monkeypatch.setattr(evaluation, "CHUNK", 1000)
-    chunked = views.vertex_truth(vertices, 3 * VOXEL)
+    chunked = views.vertex_truth(vertices, 3 * VOXEL, compiled=False)
     assert len(vertices) > 3000 and np.mean(whole[0] != evaluation.UNKNOWN) > 0.9
     for a, b in zip(whole, chunked):
         np.testing.assert_array_equal(a, b)
+
+
+def test_ground_truth_per_vertex_compiled_is_the_numpy_reference():
+    """The compiled view-at-a-time truth gives the numpy reference's labels and instances (the scene's views
+    with instance images, and the same views without them), vertices nearly on a view's depth tolerance
+    included."""
+    from fusion import evaluation
+    seq, frames = sequence()
+    vertices = clean_map().extract_mesh().vertices
+    for with_instances in (True, False):
+        views = evaluation.GroundTruthViews(seq.intrinsics.matrix(), keep_every=2)
+        for i, f in enumerate(frames):
+            views.add(i, f.pose, f.depth, f.labels, f.instances if with_instances else None)
+        ref = views.vertex_truth(vertices, 1.5 * VOXEL, compiled=False)
+        got = views.vertex_truth(vertices, 1.5 * VOXEL)
+        assert np.mean(ref[0] != evaluation.UNKNOWN) > 0.8 and (ref[1] > 0).any() == with_instances
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
 
 
 def test_a_version_2_map_still_loads(tmp_path):
