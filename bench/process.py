@@ -1,8 +1,8 @@
 """`process` end to end at room scale, as a user runs it: the room scene at 640x480, 1 cm, one `app.py
 process` command per segmenter (``none``: Open3D's integrate alone, the peer; ``labels``; ``onnx``, the
 bundled models), each a fresh process (start-up, numba's cached kernels and export included), all in one
-run; fusion ratios against ``none`` of the same run; peak memory of each command (``os.wait4``'s
-``ru_maxrss``). And tracking accuracy without poses."""
+run; fusion ratios against ``none`` of the same run; peak memory of each command (its own ``VmHWM``, see
+``bench.peak``). And tracking accuracy without poses."""
 from __future__ import annotations
 
 import json
@@ -25,18 +25,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _command(seq_dir: Path, out: Path, segmenter: str) -> tuple[dict, float, float]:
-    """(summary, wall seconds, peak RSS in MiB) of one ``app.py process`` in a fresh Python."""
-    cmd = [sys.executable, str(ROOT / "app.py"), "process", str(seq_dir), "--out", str(out), "--segmenter",
-           segmenter, "--checkpoint-every", "0"]
+    """(summary, wall seconds, peak RSS in MiB) of one ``app.py process`` in a fresh Python; the peak is the
+    command's own (``bench.peak``), not counting this process's memory."""
+    peak = out.parent / f"peak_{segmenter}.txt"
+    cmd = [sys.executable, "-m", "bench.peak", str(peak), str(ROOT / "app.py"), "process", str(seq_dir),
+           "--out", str(out), "--segmenter", segmenter, "--checkpoint-every", "0"]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
+    proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     wall = time.perf_counter() - t0
-    err = proc.stderr.read().decode(errors="replace")
-    proc.stderr.close()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"process --segmenter {segmenter} failed: {err[-500:]}")
-    return json.loads((out / "summary.json").read_text()), wall, usage.ru_maxrss / 1024
+    if proc.returncode != 0:
+        raise RuntimeError(f"process --segmenter {segmenter} failed: {proc.stderr.decode(errors='replace')[-500:]}")
+    return json.loads((out / "summary.json").read_text()), wall, int(peak.read_text()) / 1024
 
 
 def _room_rows(tmp: Path) -> list[dict]:
