@@ -53,7 +53,7 @@ SWATCH = 14
 SPACING_SAMPLE = 65536
 """``cluster`` takes the mesh's edge spacing as the median over about this many of its triangles."""
 MULTISAMPLES = 4
-"""Samples per pixel of the views' antialiasing."""
+"""Samples per pixel of the views' antialiasing (what pyvista's plotter used)."""
 
 
 class Box(NamedTuple):
@@ -204,17 +204,17 @@ def polydata(vertices: np.ndarray, triangles: np.ndarray | None = None, colors: 
 
     vertices = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     cells = np.arange(len(vertices)).reshape(-1, 1) if triangles is None else np.asarray(triangles).reshape(-1, 3)
-    points, lines = vtkPoints(), vtkCellArray()
+    points, cell_array = vtkPoints(), vtkCellArray()
     points.SetData(numpy_to_vtk(vertices, deep=True))
     offsets = np.arange(0, cells.size + 1, cells.shape[1], dtype=np.int64)
-    lines.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
-                  numpy_to_vtkIdTypeArray(np.ascontiguousarray(cells, dtype=np.int64).ravel(), deep=True))
+    cell_array.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
+                       numpy_to_vtkIdTypeArray(np.ascontiguousarray(cells, dtype=np.int64).ravel(), deep=True))
     poly = vtkPolyData()
     poly.SetPoints(points)
     if triangles is None:
-        poly.SetVerts(lines)
+        poly.SetVerts(cell_array)
     else:
-        poly.SetPolys(lines)
+        poly.SetPolys(cell_array)
     if colors is not None:
         rgb = numpy_to_vtk(np.ascontiguousarray(colors, dtype=np.uint8).reshape(-1, 3), deep=True,
                            array_type=VTK_UNSIGNED_CHAR)
@@ -316,9 +316,10 @@ def cluster(vertices: np.ndarray, triangles: np.ndarray,
 
 class _Views:
     """One off-screen VTK window that draws the panels one after the other, lit by a light kit (key, fill,
-    back and head lights), each mesh flat-shaded in its vertex colours and drawn with 4x multisampling.
-    Consecutive panels of one reduced mesh share its actor: only its colours change (drawing the room's three
-    panels took 2.1 s with a pyvista plotter and an actor each, most of it setting them up)."""
+    back and head lights), each mesh flat-shaded in its vertex colours, with ``MULTISAMPLES`` antialiasing.
+    Consecutive panels of one reduced mesh share its actor: only its colours change. On the room's mesh each
+    draw is about 0.55 s of OSMesa rendering (0.28 s without multisampling); a pyvista plotter and an actor a
+    panel cost 0.3 s more in all, and pyvista's plotting module 1.8 s of imports."""
 
     def __init__(self):
         from vtkmodules.vtkRenderingCore import vtkLightKit, vtkRenderer, vtkRenderWindow
