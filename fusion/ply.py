@@ -24,18 +24,21 @@ _NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int
           "f4": "float", "f8": "double"}
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _MAX_HEADER = 1 << 16
+_FACE = np.dtype([("n", "u1"), ("i", "<i4", (3,))])
+WRITE_CHUNK = 1 << 16
+"""Vertices (and faces) whose records ``write_ply`` builds and writes at a time."""
 
 
 def _vertex_dtype(mesh: SemanticMesh) -> tuple[np.dtype, list[tuple[str, np.ndarray]]]:
     n = len(mesh.vertices)
     cols: list[tuple[str, np.ndarray]] = []
     for i, c in enumerate("xyz"):
-        cols.append((c, mesh.vertices[:, i].astype("<f4")))
+        cols.append((c, mesh.vertices[:, i].astype("<f4", copy=False)))
     if mesh.normals is not None:
         for i, c in enumerate(("nx", "ny", "nz")):
-            cols.append((c, mesh.normals[:, i].astype("<f4")))
+            cols.append((c, mesh.normals[:, i].astype("<f4", copy=False)))
     for i, c in enumerate(("red", "green", "blue")):
-        cols.append((c, mesh.colors[:, i].astype("u1")))
+        cols.append((c, mesh.colors[:, i].astype("u1", copy=False)))
     for name, values in mesh.properties.items():
         v = np.asarray(values)
         if not _IDENT.match(name) or name in {c for c, _ in cols}:
@@ -56,22 +59,24 @@ def write_ply(path: str | Path, mesh: SemanticMesh) -> Path:
     if tri.size and (tri.min() < 0 or tri.max() >= len(mesh.vertices)):
         raise InputError("triangles index vertices that do not exist")
     dtype, cols = _vertex_dtype(mesh)
-    vertex = np.empty(len(mesh.vertices), dtype=dtype)
-    for name, values in cols:
-        vertex[name] = values
-    face = np.empty(len(tri), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-    face["n"] = 3
-    face["i"] = tri
-    lines = ["ply", "format binary_little_endian 1.0", "comment touchmap semantic mesh",
-             f"element vertex {len(vertex)}"]
+    n = len(mesh.vertices)
+    lines = ["ply", "format binary_little_endian 1.0", "comment touchmap semantic mesh", f"element vertex {n}"]
     lines += [f"property {_NAMES[dtype[name].str[1:]]} {name}" for name in dtype.names]
-    lines += [f"element face {len(face)}", "property list uchar int vertex_indices", "end_header"]
+    lines += [f"element face {len(tri)}", "property list uchar int vertex_indices", "end_header"]
     header = ("\n".join(lines) + "\n").encode("ascii")
 
-    def write(f) -> None:  # the arrays' own bytes: no copy of a room mesh's 170 MB
+    def write(f) -> None:  # records built WRITE_CHUNK at a time: a room mesh's 150 MB of them never at once
         f.write(header)
-        f.write(vertex.view(np.uint8))
-        f.write(face.view(np.uint8))
+        for s in range(0, n, WRITE_CHUNK):
+            vertex = np.empty(min(WRITE_CHUNK, n - s), dtype=dtype)
+            for name, values in cols:
+                vertex[name] = values[s:s + WRITE_CHUNK]
+            f.write(vertex.view(np.uint8))
+        for s in range(0, len(tri), WRITE_CHUNK):
+            face = np.empty(len(tri[s:s + WRITE_CHUNK]), dtype=_FACE)
+            face["n"] = 3
+            face["i"] = tri[s:s + WRITE_CHUNK]
+            f.write(face.view(np.uint8))
 
     return atomic_write(path, write)
 

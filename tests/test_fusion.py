@@ -525,6 +525,28 @@ def test_ply_is_readable_by_open3d_pyvista_and_read_ply(tmp_path):
         assert np.array_equal(back.properties[name], mesh.properties[name])
 
 
+def test_ply_records_are_written_a_chunk_at_a_time_into_the_same_file(tmp_path, monkeypatch):
+    """write_ply builds its vertex and face records a chunk at a time: the file is the one a single chunk
+    gives (chunks ending mid-mesh included), and the memory it allocates (numpy's, traced) stays well below
+    the records it writes."""
+    import tracemalloc
+
+    from fusion import ply
+    mesh = clean_map().extract_mesh()
+    monkeypatch.setattr(ply, "WRITE_CHUNK", 1 << 30)
+    whole = write_ply(tmp_path / "whole.ply", mesh).read_bytes()
+    records = len(whole)
+    monkeypatch.setattr(ply, "WRITE_CHUNK", 777)
+    tracemalloc.start()
+    try:
+        path = write_ply(tmp_path / "chunked.ply", mesh)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert path.read_bytes() == whole and len(mesh.vertices) > 3 * 777 and len(mesh.triangles) > 3 * 777
+    assert peak < 0.25 * records, (peak, records)
+
+
 def test_read_ply_rejects_bad_files(tmp_path):
     mesh = clean_map().extract_mesh()
     path = write_ply(tmp_path / "m.ply", mesh)
