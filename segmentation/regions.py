@@ -3,18 +3,14 @@ holds two materials.
 
 The seed averages SegFormer's distributions over each mask. A mask that spans two objects (a floor mask that
 takes in a mat lying on it) then gives the smaller one the larger one's class. ``class_regions`` splits a
-region by the per-pixel top class wherever a class holds at least ``MIN_CLASS_SHARE`` of the region, or
-forms there one connected blob of at least ``MIN_BLOB_AREA`` of the image (a table's thin legs inside the
-table's mask); smaller, scattered shares are the classifier's errors and are averaged away into the region's
-dominant class. The share was chosen on held-out random scenes and rooms (``random-room:70001-70006``,
-``random:7001-7004``, 6 frames each): mIoU 0.913 without averaging, 0.937 averaging whole masks, 0.953 with the
-split at 0.1 (0.941 at 0.03, 0.947 at 0.2). The blob size was chosen on the same scenes with the v5 models
-(mean of the scenes' mIoUs: 0.925 without blobs; blobs of 15 / 30 / 45 / 60 px at 320x240: 0.929 / 0.932 /
-0.932 / 0.931).
+region by the per-pixel top class wherever a class holds at least ``MIN_CLASS_SHARE`` of the region; smaller
+shares are the classifier's scattered errors and are averaged away into the region's dominant class. The
+share was chosen on held-out random scenes and rooms (``random-room:70001-70006``, ``random:7001-7004``,
+6 frames each): mIoU 0.913 without averaging, 0.937 averaging whole masks, 0.953 with the split at 0.1
+(0.941 at 0.03, 0.947 at 0.2).
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from segmentation.fastsam import box_slices
@@ -34,17 +30,12 @@ def mask_regions(masks: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 MIN_CLASS_SHARE = 0.1
 """A class that is the top class of at least this share of a region's pixels keeps a region of its own."""
-MIN_BLOB_AREA = 4e-4
-"""So does a connected blob of one top class inside a region covering at least this share of the image (31 px at
-320x240)."""
 
 
-def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = MIN_CLASS_SHARE,
-                  blob_area: float = MIN_BLOB_AREA) -> np.ndarray:
+def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = MIN_CLASS_SHARE) -> np.ndarray:
     """``regions`` (H×W, -1 = none) split by the per-pixel top class ``top`` (H×W, < k): pixels of a class that
-    holds at least ``share`` of their region, or that lie in a 4-connected blob of their class within their
-    region of at least ``blob_area`` of the image, form a region of their own (one per region and class); the
-    others join the region's dominant class. Returns H×W int32 region indices (-1 where ``regions`` is)."""
+    holds at least ``share`` of their region form a region of their own, the others join the region's dominant
+    class. Returns H×W int32 region indices (-1 where ``regions`` is)."""
     r, t = regions.ravel(), top.ravel().astype(np.int64)
     n = int(r.max()) + 1
     if n == 0:
@@ -55,32 +46,11 @@ def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = M
     kept = counts >= share * counts.sum(axis=1, keepdims=True)
     kept[np.arange(n), dominant] = True
     r0 = np.maximum(r, 0)
-    keep = kept[r0, t]
-    keep[inside & ~keep] = _in_large_blob(regions, top, inside & ~keep, blob_area * r.size)
-    key = r0 * k + np.where(keep, t, dominant[r0])
+    key = r0 * k + np.where(kept[r0, t], t, dominant[r0])
     present = np.zeros(n * k, dtype=bool)
     present[key[inside]] = True
     index = (np.cumsum(present) - 1).astype(np.int32)  # the keys in use, numbered in order
     return np.where(inside, index[key], -1).reshape(regions.shape).astype(np.int32)
-
-
-def _in_large_blob(regions: np.ndarray, top: np.ndarray, candidates: np.ndarray, min_pixels: float) -> np.ndarray:
-    """For each pixel flagged in the flat ``candidates``: whether its 4-connected blob of pixels of its top class
-    and its region holds at least ``min_pixels``. One connected-components pass per class with that many
-    candidates; a blob of candidates that crosses regions is counted in each region apart."""
-    idx = np.flatnonzero(candidates)
-    out = np.zeros(len(idx), dtype=bool)
-    t, r = top.ravel()[idx], regions.ravel()[idx].astype(np.int64)
-    per_class = np.bincount(t)
-    for c in np.flatnonzero(per_class >= max(min_pixels, 1)):
-        of_c = t == c
-        image = np.zeros(top.size, dtype=np.uint8)
-        image[idx[of_c]] = 1
-        _, blob = cv2.connectedComponents(image.reshape(top.shape), connectivity=4, ltype=cv2.CV_32S)
-        _, which, size = np.unique(blob.ravel()[idx[of_c]] * (int(r.max()) + 1) + r[of_c], return_inverse=True,
-                                   return_counts=True)
-        out[of_c] = size[which] >= min_pixels
-    return out
 
 
 def average_in_regions(probs: np.ndarray, regions: np.ndarray) -> np.ndarray:

@@ -185,30 +185,13 @@ def test_a_mask_holding_two_materials_is_split_and_scattered_errors_join_its_mai
     top[6:, :4] = 1  # the mat: 16 px = 20% of the mask
     top[0, 0] = top[0, 5] = 2  # two stray pixels (2.5%)
     assert 2 / 80 < MIN_CLASS_SHARE < 16 / 80
-    split = class_regions(regions, top, k=3, blob_area=1.0)  # the share alone: no blob covers the image
+    split = class_regions(regions, top, k=3)
     assert (split[:, 8:] == -1).all()
     assert len(np.unique(split[top == 1])) == 1 and split[7, 1] != split[1, 1]
     assert split[0, 0] == split[0, 5] == split[1, 1]
     probs = np.eye(3, dtype=np.float32)[top]
     out = average_in_regions(probs, split).argmax(axis=2)
     assert (out[top == 1] == 1).all() and (out[:, :8][top[:, :8] != 1] == 0).all()
-
-
-def test_thin_parts_of_another_material_keep_their_class_where_scattered_errors_of_it_do_not() -> None:
-    """A table's mask holding its thin legs: each leg is a connected blob of the legs' class far under
-    ``MIN_CLASS_SHARE`` of the mask but over the blob size, so the legs keep their class (both in one region);
-    as many pixels of that class scattered one by one over the top join the top's class."""
-    regions = np.zeros((50, 50), dtype=np.int32)  # one mask, 2500 px
-    top = np.zeros((50, 50), dtype=np.int64)
-    top[30:45, 10:12] = top[30:45, 38:40] = 1  # two legs of 30 px: 2.4% of the mask
-    stray = (np.arange(3, 27, 4), np.arange(5, 45, 7)[:6])
-    top[stray] = 1  # six isolated pixels of the legs' class
-    assert 60 / 2500 < MIN_CLASS_SHARE
-    split = class_regions(regions, top, k=2, blob_area=10 / 2500)
-    assert split[35, 10] == split[40, 39] != split[0, 0]
-    assert (split[stray] == split[0, 0]).all()
-    out = average_in_regions(np.eye(2, dtype=np.float32)[top], split).argmax(axis=2)
-    assert (out[30:45, 10:12] == 1).all() and (out[stray] == 0).all()
 
 
 # ---------------------------------------------------------------------------------------------------------------
