@@ -85,12 +85,13 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
     vertices = m.vertex.positions.cpu().numpy().astype(np.float32)
     triangles = m.triangle.indices.cpu().numpy().astype(np.int32).reshape(-1, 3)
     normals = m.vertex.normals.cpu().numpy().astype(np.float32) if "normals" in m.vertex else None
+    rgb = (np.clip(m.vertex.colors.cpu().numpy(), 0.0, 1.0) * 255).round().astype(np.uint8)
+    del m  # Open3D's copy of the surface (a room's 110 MB) is not kept through the query
     q = vertex_query(smap, vertices, normals)
     label = np.where(q.observed, q.label, UNKNOWN_LABEL).astype(np.uint8)
     props = {"label": label, "confidence": np.where(q.observed, q.confidence, 0.0).astype(np.float32),
              "friction_mean": q.friction_mean,
              "friction_std": q.friction_std, "entropy": q.entropy, "segment": q.segment.astype(np.int32)}
-    rgb = (np.clip(m.vertex.colors.cpu().numpy(), 0.0, 1.0) * 255).round().astype(np.uint8)
     mesh = SemanticMesh(vertices, triangles, rgb, normals, props, rgb)
     return recolor(mesh, color_by, smap.library.colors(), friction_range)
 
@@ -111,7 +112,7 @@ no class evidence at all (the steps could find none)."""
     q = smap.query(vertices.astype(np.float64))
     if normals is None or q.observed.all() or not smap.has_class_evidence():
         return q
-    fields = {name: getattr(q, name).copy() for name in QueryResult.__dataclass_fields__}
+    fields = {name: getattr(q, name) for name in QueryResult.__dataclass_fields__}  # q's own arrays, filled in
     for step in NORMAL_REACH:
         todo = np.flatnonzero(~fields["observed"])
         if not len(todo):

@@ -118,15 +118,23 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     ``compiled=False`` forces. Both agree to float32 rounding (tested)."""
     points = as_points(points)
     table = smap.block_table() if compiled and compiles(smap) else None
-    if table is not None:  # chunks bound the (CHUNK, k) float64 temporaries of the friction moments
-        parts = [_query_compiled(smap, points[i:i + CHUNK], table) for i in range(0, len(points), CHUNK)]
-    else:
-        parts = [_query_chunk(smap, points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)]
-    if not parts:
-        parts = [_query_chunk(smap, points)]
-    return QueryResult(*(np.concatenate(arrays) for arrays in zip(*(
-        (p.probs, p.label, p.confidence, p.entropy, p.friction_mean, p.friction_std, p.observed, p.segment)
-        for p in parts))))
+
+    def chunk(i: int) -> QueryResult:  # chunks bound the (CHUNK, k) float64 temporaries of the friction moments
+        part = points[i:i + CHUNK]
+        return _query_compiled(smap, part, table) if table is not None else _query_chunk(smap, part)
+
+    first = chunk(0)
+    if len(points) <= CHUNK:
+        return first
+    # each chunk's result is written into the whole as it comes, rather than the chunks gathered and then
+    # joined (twice the result's size at once: 240 MB for a room mesh's vertices)
+    out = {name: np.empty((len(points), *a.shape[1:]), dtype=a.dtype)
+           for name, a in ((f, getattr(first, f)) for f in QueryResult.__dataclass_fields__)}
+    for i in range(0, len(points), CHUNK):
+        part = first if i == 0 else chunk(i)
+        for name, a in out.items():
+            a[i:i + CHUNK] = getattr(part, name)
+    return QueryResult(**out)
 
 
 def _corner_beliefs(smap: "SemanticMap", points: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -95,6 +95,21 @@ def test_compiled_query_equals_the_numpy_reference_at_vertices_and_around_them(c
     same_beliefs({f: getattr(a, f) for f in fields}, {f: getattr(b, f) for f in fields}, a.label, b.label, b.probs)
 
 
+def test_a_query_over_many_chunks_is_the_queries_of_its_points_one_chunk_each(cone_map, monkeypatch):
+    from fusion import query as Q
+
+    v = cone_map.extract_mesh().vertices.astype(np.float64)
+    pts = np.concatenate([v[::97], np.random.default_rng(5).uniform(-1, 1, (40, 3))])
+    monkeypatch.setattr(Q, "CHUNK", 7)
+    whole = Q.query(cone_map, pts)
+    for i in range(0, len(pts), 5):  # parts that straddle the chunks' ends
+        part = Q.query(cone_map, pts[i:i + 5])
+        for name in Q.QueryResult.__dataclass_fields__:
+            assert getattr(whole, name).dtype == getattr(part, name).dtype
+            np.testing.assert_array_equal(getattr(whole, name)[i:i + 5], getattr(part, name), err_msg=name)
+    assert whole.observed.any() and not whole.observed.all() and len(whole.label) == len(pts) > 7 * 3
+
+
 def test_mesh_semantics_are_those_of_the_numpy_query(cone_map, monkeypatch):
     from fusion import query as Q
     from helpers import canonical
