@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fusion.evaluation import label_accuracy
+from fusion.heap import release_freed_memory
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import SemanticMesh, recolor
 from fusion.ply import write_ply
@@ -42,6 +43,7 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     smap = run.map
+    release_freed_memory()  # what fusion freed, before the export allocates on top of it
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=2) as pool:
         # The map is only read from here on. map.npz (zlib and array copies), the map's tallies (numpy) and the

@@ -547,6 +547,24 @@ def test_ply_records_are_written_a_chunk_at_a_time_into_the_same_file(tmp_path, 
     assert peak < 0.25 * records, (peak, records)
 
 
+@pytest.mark.skipif(__import__("platform").libc_ver()[0] != "glibc", reason="malloc_trim is glibc's")
+def test_freed_heap_memory_is_handed_back_to_the_system():
+    """Many small arrays freed below one still in use stay in glibc's heap (its top is pinned); releasing
+    returns their pages, as ``write_outputs`` does after fusion."""
+    from fusion.heap import release_freed_memory
+
+    def rss() -> int:
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) * 1024
+
+    blocks = [np.ones(8192) for _ in range(2000)]  # 125 MiB of 64 KiB arrays, below the mmap threshold
+    pinned = blocks[-1]
+    del blocks
+    before = rss()
+    assert release_freed_memory()
+    assert before - rss() > 80 * 2 ** 20 and pinned.sum() == 8192
+
+
 def test_read_ply_rejects_bad_files(tmp_path):
     mesh = clean_map().extract_mesh()
     path = write_ply(tmp_path / "m.ply", mesh)

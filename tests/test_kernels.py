@@ -110,6 +110,26 @@ def test_a_query_over_many_chunks_is_the_queries_of_its_points_one_chunk_each(co
     assert whole.observed.any() and not whole.observed.all() and len(whole.label) == len(pts) > 7 * 3
 
 
+def test_a_query_holds_its_result_once_not_its_chunks_and_then_their_join(cone_map, monkeypatch):
+    """The chunks' results go straight into the whole result: the memory numpy allocates (traced) stays under
+    1.5 times the result, where gathering the chunks and joining them takes twice it."""
+    import tracemalloc
+
+    from fusion import query as Q
+
+    pts = np.repeat(cone_map.extract_mesh().vertices.astype(np.float64), 4, axis=0)
+    monkeypatch.setattr(Q, "CHUNK", 2048)
+    Q.query(cone_map, pts[:10])  # compiled and warmed up outside the trace
+    tracemalloc.start()
+    try:
+        result = Q.query(cone_map, pts)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    size = sum(getattr(result, f).nbytes for f in Q.QueryResult.__dataclass_fields__)
+    assert len(pts) > 20 * 2048 and peak < 1.5 * size + pts.nbytes, (peak, size)
+
+
 def test_mesh_semantics_are_those_of_the_numpy_query(cone_map, monkeypatch):
     from fusion import query as Q
     from helpers import canonical
