@@ -120,15 +120,15 @@ def _group(rows, keep, block_slot, r3):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _update(beta, acc, row, initial, weight, cap, floor):  # pragma: no cover - compiled
-    """One voxel: beta[row] <- floor(cap((beta[row] or initial) + weight * acc)); reads and writes its k
-    values once."""
+def _update(beta, acc, row, initial, cap, floor):  # pragma: no cover - compiled
+    """One voxel: beta[row] <- floor(cap((beta[row] or initial) + acc)), ``acc`` the frame's evidence times
+    its weight; reads and writes its k values once."""
     k = beta.shape[1]
     b = beta[row]
-    fresh = not b[0] > 0
+    src = initial if not b[0] > 0 else b
     total = np.float32(0.0)
     for c in range(k):
-        acc[c] = (initial[c] if fresh else b[c]) + weight * acc[c]
+        acc[c] += src[c]
         total += acc[c]
     scale = np.float32(1.0)
     if total > cap:
@@ -178,12 +178,10 @@ def update_labels(beta, rows, labels, instance, block_slot, r3, initial, weight,
     for i in range(u):
         a, b = start[i], start[i + 1]
         acc[:] = 0
+        share = weight / np.float32(b - a)  # each sample's part of the frame's weight
         for j in range(a, b):
-            acc[labels[members[j]]] += np.float32(1.0)
-        total = np.float32(b - a)
-        for c in range(k):
-            acc[c] /= total
-        _update(beta, acc, vrows[i], initial, weight, cap, floor)
+            acc[labels[members[j]]] += share
+        _update(beta, acc, vrows[i], initial, cap, floor)
         if instance.shape[0]:
             inst[i] = _majority(members, a, b, instance)
     return vrows, inst
@@ -221,10 +219,10 @@ def update_probs(beta, rows, probs, pixel_of, instance, block_slot, r3, initial,
             t = norm[p]
             for c in range(k):
                 acc[c] += probs[src, c] / t
-        count = np.float32(b - a)
+        share = weight / np.float32(b - a)
         for c in range(k):
-            acc[c] /= count
-        _update(beta, acc, vrows[i], initial, weight, cap, floor)
+            acc[c] *= share
+        _update(beta, acc, vrows[i], initial, cap, floor)
         if instance.shape[0]:
             inst[i] = _majority(members, a, b, instance)
     return vrows, inst, used
