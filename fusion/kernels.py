@@ -26,10 +26,51 @@ meanwhile.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 NO_CAP = np.float32(np.inf)
 """The cap passed when the preset has none."""
+PREFETCH_AHEAD = 8
+"""How many voxels ahead the update loops ask the CPU for a voxel's k values (both cache lines a row of 15
+float32 spans). The rows are scattered over the frame's blocks, so each waited on memory in turn: on room
+frames (213k voxels) the update of rows in the grid took 44 ms against 21 ms on the same rows packed
+together; touching rows in that pattern, 15.5 ms without prefetching, 11.1 ms fetching each row's first
+line 8 ahead, 7.8 ms fetching both (12 ahead: 8.0 ms)."""
+
+
+@intrinsic
+def _prefetch(typingctx, arr, row, col):  # pragma: no cover - compiled
+    """Ask the CPU to fetch the cache line of ``arr[row, col]`` (2-D C-contiguous), for writing: LLVM's
+    ``prefetch`` hint, which changes no value."""
+    sig = types.void(arr, row, col)
+
+    def codegen(context, builder, signature, args):
+        aryty, rowty, colty = signature.args
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer2(
+            context, builder, data=ary.data, shape=cgutils.unpack_tuple(builder, ary.shape),
+            strides=cgutils.unpack_tuple(builder, ary.strides), layout=aryty.layout,
+            inds=[context.cast(builder, args[1], rowty, types.intp), context.cast(builder, args[2], colty, types.intp)],
+            wraparound=False)
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def _fetch_ahead(beta, vrows, i):  # pragma: no cover - compiled
+    """Prefetch the row of the voxel ``PREFETCH_AHEAD`` after the i-th of ``vrows``."""
+    j = i + PREFETCH_AHEAD
+    if j < vrows.shape[0]:
+        _prefetch(beta, vrows[j], 0)
+        _prefetch(beta, vrows[j], beta.shape[1] - 1)
 
 
 @njit(cache=True, nogil=True)
@@ -176,6 +217,7 @@ def update_labels(beta, rows, labels, instance, block_slot, r3, initial, weight,
     acc = np.empty(k, dtype=np.float32)
     inst = np.zeros(u if instance.shape[0] else 0, dtype=np.int64)
     for i in range(u):
+        _fetch_ahead(beta, vrows, i)
         a, b = start[i], start[i + 1]
         acc[:] = 0
         share = weight / np.float32(b - a)  # each sample's part of the frame's weight
@@ -211,6 +253,7 @@ def update_probs(beta, rows, probs, pixel_of, instance, block_slot, r3, initial,
     acc = np.empty(k, dtype=np.float32)
     inst = np.zeros(u if instance.shape[0] else 0, dtype=np.int64)
     for i in range(u):
+        _fetch_ahead(beta, vrows, i)
         a, b = start[i], start[i + 1]
         acc[:] = 0
         for j in range(a, b):
