@@ -280,17 +280,20 @@ def test_reading_decodes_only_the_frame_accessed(tmp_path, scene, monkeypatch):
 
 @pytest.mark.parametrize("ros", [1, 2])
 def test_reading_does_not_hold_all_images(tmp_path, scene, ros):
-    """Memory while reading every frame stays below a third of the bag's pixels (about one frame's worth of
-    buffers is ever alive: peaks measured at 8, 24 and 32 frames are alike)."""
+    """Memory allocated while reading every frame of an open bag stays below a third of the bag's pixels
+    (a few frames' worth of buffers is ever alive: peaks measured at 8, 24 and 32 frames are alike). The bag
+    is opened before tracing starts: opening costs 0.4-0.6 MB of message types and index whatever the
+    images, which alone took a 32-frame bag's peak over the bound in one CI run."""
     name = "rec.bag" if ros == 1 else "rec"
     read_rosbag(write_bag(scene, tmp_path / "warm" / name if ros == 2 else tmp_path / "warm.bag", ros)).frames[0]
     seq = make_scene("cone", noise=False, frames=32, width=160, height=120)
     src = Sequence(intrinsics=seq.intrinsics, frames=list(seq.frames))
     path = write_bag(src, tmp_path / name, ros, chunk=64 * 1024)
     image_bytes = len(src.frames) * 160 * 120 * (3 + 2)
+    read = read_rosbag(path)
     tracemalloc.start()
     try:
-        for f in read_rosbag(path).frames:
+        for f in read.frames:
             assert f.color.shape == (120, 160, 3)
         _, peak = tracemalloc.get_traced_memory()
     finally:
