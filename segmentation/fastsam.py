@@ -3,7 +3,8 @@
 Layout: one input [1, 3, S, S], RGB in 0..1, the image letterboxed into the square (aspect kept, centred, grey
 114 padding); two outputs, [1, 4 + nc + 32, A] - for each of A anchors a box (cx, cy, w, h in input pixels), nc
 class scores in 0..1 and 32 mask coefficients - and [1, 32, S/4, S/4] mask prototypes. An instance's mask is
-sigmoid(coefficients . prototypes) cropped to its box; an instance whose mask has no pixel is dropped. NMS is
+sigmoid(coefficients . prototypes) cropped to its box, its edges moved onto the image's by the guided filter
+(``refine``; ``segmentation.refine``); an instance whose mask has no pixel is dropped. NMS is
 class-agnostic by default (FastSAM has one class); ``class_nms`` suppresses overlaps only between anchors of the
 same best class, as a multi-class YOLOv8-seg model needs. The decoding here is written from that description
 alone.
@@ -18,6 +19,7 @@ import numpy as np
 
 from inference.errors import InputError
 from segmentation.onnx_model import dims, open_session
+from segmentation.refine import ImageGuide
 
 PAD_VALUE = 114
 N_COEFFS = 32
@@ -146,12 +148,14 @@ def box_slices(boxes: np.ndarray, height: int, width: int) -> list[tuple[slice, 
 
 
 def instance_masks(coeffs: np.ndarray, protos: np.ndarray, boxes_img: np.ndarray, lb: Letterbox,
-                   height: int, width: int, threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+                   height: int, width: int, threshold: float = 0.5,
+                   guide: ImageGuide | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(N, height, width) bool masks: sigmoid(coeffs @ protos) > threshold inside each image-space box
     ``boxes_img`` (N, 4) xyxy, False outside; and (N,) bool, whether each mask has a pixel. The prototype logits
     are sampled bilinearly at each image pixel's place in the letterboxed input, which removes the padding and
-    resizes in one step, and only inside the box; the sigmoid is applied by comparing logits with
-    logit(threshold)."""
+    resizes in one step, and only around the box; without ``guide`` the sigmoid is applied by comparing logits
+    with logit(threshold), with it the probabilities are first guided-filtered by the image (``ImageGuide``,
+    over the box grown by the filter's margin so that the box's pixels are exact)."""
     n = len(coeffs)
     masks = np.zeros((n, height, width), dtype=bool)
     filled = np.zeros(n, dtype=bool)
@@ -161,26 +165,36 @@ def instance_masks(coeffs: np.ndarray, protos: np.ndarray, boxes_img: np.ndarray
     logits = (coeffs @ protos.reshape(c, -1)).reshape(n, mh, mw)
     cut = np.float32(np.log(threshold / (1 - threshold)))
     fx, fy = mw / lb.size, mh / lb.size
+    grow = guide.margin if guide is not None else 0
     for i, (rows, cols) in enumerate(box_slices(boxes_img, height, width)):
         if rows.start == rows.stop or cols.start == cols.stop:
             continue
-        warp = np.array([[lb.sx * fx, 0.0, (lb.left + (cols.start + 0.5) * lb.sx) * fx - 0.5],
-                         [0.0, lb.sy * fy, (lb.top + (rows.start + 0.5) * lb.sy) * fy - 0.5]])
-        crop = cv2.warpAffine(logits[i], warp, (cols.stop - cols.start, rows.stop - rows.start),
+        y0, y1 = max(rows.start - grow, 0), min(rows.stop + grow, height)
+        x0, x1 = max(cols.start - grow, 0), min(cols.stop + grow, width)
+        warp = np.array([[lb.sx * fx, 0.0, (lb.left + (x0 + 0.5) * lb.sx) * fx - 0.5],
+                         [0.0, lb.sy * fy, (lb.top + (y0 + 0.5) * lb.sy) * fy - 0.5]])
+        crop = cv2.warpAffine(logits[i], warp, (x1 - x0, y1 - y0),
                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-        masks[i, rows, cols] = inside = crop > cut
+        if guide is None:
+            inside = crop > cut
+        else:
+            p = np.float32(1.0) / (np.float32(1.0) + np.exp(-np.clip(crop, -30.0, 30.0)))
+            q = guide.filter(p, slice(y0, y1), slice(x0, x1))
+            inside = q[rows.start - y0:rows.stop - y0, cols.start - x0:cols.stop - x0] > threshold
+        masks[i, rows, cols] = inside
         filled[i] = inside.any()
     return masks, filled
 
 
 def postprocess(pred: np.ndarray, protos: np.ndarray, lb: Letterbox, height: int, width: int, conf: float,
-                iou: float, max_det: int, class_nms: bool = False) -> Instances:
-    """One image's raw outputs, (4 + nc + 32, A) and (32, S/4, S/4), to instances in image coordinates; those
-    whose mask is empty (no pixel above the threshold inside the box, or a box outside the image) are left out."""
+                iou: float, max_det: int, class_nms: bool = False, guide: ImageGuide | None = None) -> Instances:
+    """One image's raw outputs, (4 + nc + 32, A) and (32, S/4, S/4), to instances in image coordinates (masks
+    refined by ``guide``, the image's, when given); those whose mask is empty (no pixel above the threshold
+    inside the box, or a box outside the image) are left out."""
     det = decode(pred, conf, iou, max_det, class_nms=class_nms)
     boxes = lb.to_image(det.boxes)
     boxes = np.clip(boxes, 0, np.array([width, height, width, height], dtype=np.float32))
-    masks, filled = instance_masks(det.coeffs, protos, boxes, lb, height, width)
+    masks, filled = instance_masks(det.coeffs, protos, boxes, lb, height, width, guide=guide)
     if filled.all():
         return Instances(boxes, det.scores, masks)
     return Instances(boxes[filled], det.scores[filled], masks[filled])
@@ -191,15 +205,17 @@ class FastSAM:
 
     ``conf`` is the score threshold, ``iou`` the NMS overlap threshold, ``max_det`` the most instances kept;
     ``size`` is the input size used only when the model's input size is dynamic; ``class_nms`` makes NMS
-    compare boxes of the same class only (for a multi-class YOLOv8-seg export; FastSAM has one class)."""
+    compare boxes of the same class only (for a multi-class YOLOv8-seg export; FastSAM has one class);
+    ``refine`` guided-filters each mask by the image (``segmentation.refine``; about 1 ms a mask at 320x240)."""
 
     def __init__(self, path: str | Path, threads: int | None = None, device: str = "auto", conf: float = 0.4,
-                 iou: float = 0.9, max_det: int = 100, size: int = DEFAULT_SIZE, class_nms: bool = False) -> None:
+                 iou: float = 0.9, max_det: int = 100, size: int = DEFAULT_SIZE, class_nms: bool = False,
+                 refine: bool = True) -> None:
         self.path = Path(path)
         self.session = open_session(path, "FastSAM", EXPECTED, threads, device)
         self.size, self._pred_name, self._proto_name = self._check_layout(size)
         self.input_name = self.session.get_inputs()[0].name
-        self.conf, self.iou, self.max_det, self.class_nms = conf, iou, max_det, class_nms
+        self.conf, self.iou, self.max_det, self.class_nms, self.refine = conf, iou, max_det, class_nms, refine
 
     def _fail(self, problem: str) -> InputError:
         return InputError(f"{self.path}: not a FastSAM (YOLOv8-seg layout) model: {problem}; expected {EXPECTED}")
@@ -232,4 +248,4 @@ class FastSAM:
                 N_COEFFS, self.size // PROTO_STRIDE, self.size // PROTO_STRIDE):
             raise self._fail(f"it returned shapes {pred.shape} and {protos.shape}")
         return postprocess(pred[0], protos[0], lb, rgb.shape[0], rgb.shape[1], self.conf, self.iou, self.max_det,
-                           self.class_nms)
+                           self.class_nms, ImageGuide(rgb) if self.refine else None)

@@ -13,7 +13,9 @@ from inference.errors import InputError
 from inference.library import default_library
 from segmentation import FastSAM, LabelMap, SegFormer, Segmenter, dms_label_map
 from segmentation.evaluation import apparent_labels, class_iou, confusion, instance_matching, mask_quality, mean_iou
-from segmentation.fastsam import PAD_VALUE, box_iou, cxcywh_to_xyxy, decode, letterbox, nms, postprocess
+from segmentation.fastsam import (PAD_VALUE, Letterbox, box_iou, cxcywh_to_xyxy, decode, instance_masks, letterbox, nms,
+                                  postprocess)
+from segmentation.refine import ImageGuide
 from segmentation.regions import MIN_CLASS_SHARE, average_in_regions, class_regions, mask_regions
 from segmentation.segformer import IMAGENET_MEAN, IMAGENET_STD, pixel_values, probabilities
 
@@ -296,3 +298,90 @@ def test_camouflaged_objects_are_scored_as_the_material_they_imitate() -> None:
     assert on_cone.any() and (apparent[on_cone] == lib.index("concrete")).all()
     assert (frame.labels[on_cone] == lib.index("hard_rubber")).all()
     np.testing.assert_array_equal(apparent[~on_cone], frame.labels[~on_cone])
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Masks refined by the image (the guided filter).
+
+def _guided_by_windows(rgb: np.ndarray, p: np.ndarray, r: int, eps: float) -> np.ndarray:
+    """The guided filter written out window by window (He et al., TPAMI 2013, eq. 14-16; colour guide), the
+    image and input reflected at the border: a linear fit of p on the colour in each window, then each pixel's
+    output the mean of the fits of the windows that hold it."""
+    image = rgb.astype(np.float64) / 255
+    h, w = p.shape
+    pad = lambda x: np.pad(x, [(2 * r, 2 * r), (2 * r, 2 * r)] + [(0, 0)] * (x.ndim - 2), mode="symmetric")
+    image_p, p_p = pad(image), pad(p.astype(np.float64))
+    a = np.zeros((h + 2 * r, w + 2 * r, 3))
+    b = np.zeros((h + 2 * r, w + 2 * r))
+    for y in range(h + 2 * r):  # windows centred on the image and its r-pixel reflected rim
+        for x in range(w + 2 * r):
+            win_i = image_p[y:y + 2 * r + 1, x:x + 2 * r + 1].reshape(-1, 3)
+            win_p = p_p[y:y + 2 * r + 1, x:x + 2 * r + 1].reshape(-1)
+            mu, mp = win_i.mean(axis=0), win_p.mean()
+            sigma = (win_i - mu).T @ (win_i - mu) / len(win_i)
+            a[y, x] = np.linalg.solve(sigma + eps * np.eye(3), (win_i * win_p[:, None]).mean(axis=0) - mu * mp)
+            b[y, x] = mp - a[y, x] @ mu
+    q = np.zeros((h, w))
+    for y in range(h):
+        for x in range(w):
+            ys, xs = slice(y, y + 2 * r + 1), slice(x, x + 2 * r + 1)
+            q[y, x] = a[ys, xs].reshape(-1, 3).mean(axis=0) @ image[y, x] + b[ys, xs].mean()
+    return q
+
+
+def test_the_guided_filter_is_a_linear_fit_of_the_mask_on_the_colour_in_every_window() -> None:
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (11, 14, 3)).astype(np.uint8)
+    rgb[:, 7:] //= 3  # an edge, and noise
+    p = rng.random((11, 14)).astype(np.float32)
+    for r, eps in ((1, 1e-3), (2, 1e-2)):
+        q = ImageGuide(rgb, radius=r, eps=eps).filter(p, slice(0, 11), slice(0, 14))
+        np.testing.assert_allclose(q, _guided_by_windows(rgb, p, r, eps), atol=2e-4)
+
+
+def test_filtering_a_region_agrees_with_the_whole_image_a_margin_inside_it() -> None:
+    rng = np.random.default_rng(4)
+    rgb = rng.integers(0, 256, (60, 80, 3)).astype(np.uint8)
+    p = rng.random((60, 80)).astype(np.float32)
+    guide = ImageGuide(rgb)
+    whole = guide.filter(p, slice(0, 60), slice(0, 80))
+    m = guide.margin
+    part = guide.filter(p[10:50, 20:70], slice(10, 50), slice(20, 70))
+    np.testing.assert_allclose(part[m:-m, m:-m], whole[10 + m:50 - m, 20 + m:70 - m], atol=1e-5)
+    corner = guide.filter(p[:30, :40], slice(0, 30), slice(0, 40))  # the image's own border reflects alike
+    np.testing.assert_allclose(corner[:-m, :-m], whole[:30 - m, :40 - m], atol=1e-5)
+
+
+def test_a_refined_mask_edge_moves_onto_the_edge_in_the_image() -> None:
+    """A low-resolution mask's edge is a ramp crossing one half 2 pixels before the object's edge in the image;
+    refined, the mask steps at the object's edge and ends there; unrefined, where the ramp crosses one half."""
+    rgb = np.full((40, 60, 3), 40, np.uint8)
+    rgb[:, 30:] = (200, 180, 60)  # the object: columns 30 and on
+    columns = np.arange(60, dtype=np.float32)
+    p = (1 / (1 + np.exp(-np.tile((columns - 28.0) / 2.0, (40, 1))))).astype(np.float32)
+    q = ImageGuide(rgb).filter(p, slice(0, 40), slice(0, 60))
+    assert np.flatnonzero(p[20] > 0.5)[0] == 29
+    assert (np.flatnonzero(q[20] > 0.5) == np.arange(30, 60)).all()
+    assert q[20, 30] - q[20, 29] > 0.3 > p[20, 30] - p[20, 29]
+
+
+def test_instance_masks_are_refined_inside_their_boxes_and_not_without_a_guide() -> None:
+    """Prototypes at a quarter of the image's size whose logit crosses zero 1.5 pixels before the object's
+    edge: the refined mask ends on the edge, inside its box only; without the guide the mask is the
+    thresholded logit, as before."""
+    lb = Letterbox(size=64, sx=1.0, sy=1.0, left=0, top=0)
+    x = (np.arange(16, dtype=np.float32) + 0.5) * 4 - 0.5  # the image column at each prototype's centre
+    protos = np.tile((x - 28.5) / 4.0, (16, 1))[None].astype(np.float32)
+    rgb = np.full((64, 64, 3), 30, np.uint8)
+    rgb[:, 30:] = 220
+    box = np.array([[4.0, 8.0, 56.0, 48.0]], np.float32)
+    plain, _ = instance_masks(np.ones((1, 1), np.float32), protos, box, lb, 64, 64)
+    refined, filled = instance_masks(np.ones((1, 1), np.float32), protos, box, lb, 64, 64, guide=ImageGuide(rgb))
+    assert filled.all()
+    assert (np.flatnonzero(plain[0, 20]) == np.arange(29, 56)).all()
+    assert (np.flatnonzero(refined[0, 20]) == np.arange(30, 56)).all()
+    assert refined[0, 8:48].all(axis=0).sum() == 26 and not refined[0, :8].any() and not refined[0, 48:].any()
+    # a box that ends near the edge: its pixels are the big box's (the filter reads beyond the box)
+    small, _ = instance_masks(np.ones((1, 1), np.float32), protos, np.array([[22.0, 12.0, 31.0, 40.0]], np.float32),
+                              lb, 64, 64, guide=ImageGuide(rgb))
+    np.testing.assert_array_equal(small[0, 12:40, 22:31], refined[0, 12:40, 22:31])
