@@ -33,12 +33,11 @@ import numpy as np
 
 from fusion.demo import CORRECTED, KEPT
 from fusion.pipeline import map_sequence
-from fusion.robot import DRAG_SAMPLES, DRAGS, score_objects, touch_segments
+from fusion.robot import DRAG_SAMPLES, DRAGS, SimulatedProbe, score_objects, touch_segments
 from fusion.store import load_map, save_map
 from inference.library import default_library
 from inference.touch import TouchModel
 from scenes import make_scene
-from scenes.synthetic.groundtruth import friction_truth
 from scenes.synthetic.layouts import random_scene
 from scenes.synthetic.make import RANDOM_CAMOUFLAGE
 
@@ -70,17 +69,15 @@ def run_scene(seed: int, segmenter, library, realizations: int = REALIZATIONS) -
     before = run.map.extract_mesh("class")
     objects = {o["id"]: o for o in seq.instances}
 
-    def friction_at(point: np.ndarray, r: np.random.Generator) -> np.ndarray:
-        return friction_truth(library.materials[int(truth(point[None])[0][0])], r, DRAG_SAMPLES)[1]
-
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         untouched = save_map(run.map, Path(tmp) / "map.npz", exact=True)
         for k in range(realizations):
             smap = run.map if k == 0 else load_map(untouched)
-            drags = touch_segments(smap, friction_at, np.random.default_rng([seed, k]))
+            world = SimulatedProbe(seq.scene, smap)
+            drags = touch_segments(smap, world, np.random.default_rng([seed, k]))
             after = smap.extract_mesh("class")
-            for r in score_objects(before, after, truth, drags, 0.03):
+            for r in score_objects(before, after, truth, drags, 0.03, world.instance):
                 o = objects.get(r["instance"])
                 if o is not None:
                     rows.append(dict(r, seed=seed, realization=k, true_name=o["true_material"],

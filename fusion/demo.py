@@ -21,7 +21,7 @@ from fusion.mesh import recolor
 from fusion.outputs import TRUTH_TOLERANCE_VOXELS
 from fusion.pipeline import map_sequence
 from fusion.ply import write_ply
-from fusion.robot import DRAG_SAMPLES, score_objects, touch_segments
+from fusion.robot import DRAG_SAMPLES, SimulatedProbe, score_objects, touch_segments
 from fusion.store import save_map
 from inference.library import MaterialLibrary, default_library
 from scenes.formats.files import atomic_write
@@ -41,7 +41,6 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
     from fusion.render import mesh_panel, render_panels
     from fusion.web import write_page
     from scenes import make_scene
-    from scenes.synthetic.groundtruth import friction_truth
 
     seq = make_scene(name, noise=True)
     run = map_sequence(seq, segmenter=segmenter, library=library, voxel_size=DEMO_VOXEL, progress=progress)
@@ -50,16 +49,13 @@ def demo_scene(name: str, segmenter: Any, library: MaterialLibrary, out: Path, r
     before = smap.extract_mesh("class")
     write_ply(out / f"{name}_vision.ply", before)
 
-    def friction_at(point: np.ndarray, r: np.random.Generator) -> np.ndarray:
-        """The world's answer: consecutive held-out samples of the material actually under the contact."""
-        material = library.materials[int(truth(point[None])[0][0])]
-        return friction_truth(material, r, DRAG_SAMPLES)[1]
-
-    drags = touch_segments(smap, friction_at, rng)
+    world = SimulatedProbe(seq.scene, smap)  # the world's answer to each drag: samples of what it touches
+    drags = touch_segments(smap, world, rng)
     after = smap.extract_mesh("class")
     objects = {o["id"]: o for o in seq.instances}
     rows = []
-    for r in score_objects(before, after, truth, drags, TRUTH_TOLERANCE_VOXELS * smap.settings.voxel_size):
+    for r in score_objects(before, after, truth, drags, TRUTH_TOLERANCE_VOXELS * smap.settings.voxel_size,
+                           world.instance):
         o = objects.get(r["instance"])
         if o is None:
             continue

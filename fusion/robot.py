@@ -7,8 +7,8 @@ the surface, each moved onto the surface by the probe. The drags are spread over
 voxels by the class vision sees, ``fusion.segments.surface_key``: what one drag speaks for) of that size too,
 largest first, one each in turn, so a mask that took in a second object's look still has it touched; a
 contact that misses the surface is tried again elsewhere on it (``ATTEMPTS``). What each drag measures is
-the world's answer, given by ``friction_at(point, rng)`` (for synthetic scenes: consecutive held-out samples
-of the true material at that point). ``score_objects``
+the world's answer, given by ``friction_at(point, rng)`` (for synthetic scenes ``SimulatedProbe``: consecutive
+held-out samples of the material a probe approaching the point meets). ``score_objects``
 compares two meshes of the map with the scene's truth, per object: the share of its vertices with the true
 class, and the share whose label changed.
 """
@@ -36,6 +36,40 @@ MIN_SEGMENT_VOXELS = 200
 """... and at least this many voxels."""
 ATTEMPTS = 3
 """Contacts tried per drag wanted: a contact off the observed surface is a miss, and the robot tries another."""
+
+
+APPROACH = 0.02
+"""How far out (m) along the map's surface normal the simulated probe starts its approach to a contact."""
+
+
+class SimulatedProbe:
+    """The world's answer to a drag in a synthetic scene: ``probe(point, rng)`` gives ``DRAG_SAMPLES``
+    consecutive held-out friction samples of the material a probe approaching ``point`` along the map's
+    outward surface normal (the TSDF's gradient there) first meets (``scene.touched``), and ``instance(points)``
+    the objects it meets at contact points, for scoring. Ground truth answers here only: where to touch is
+    the map's choice (``touch_segments``)."""
+
+    def __init__(self, scene: Any, smap: "SemanticMap") -> None:
+        self.scene, self.smap = scene, smap
+
+    def _touched(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from fusion.query import sample_tsdf
+
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        _, grad, ok = sample_tsdf(self.smap, points)
+        length = np.linalg.norm(grad, axis=1, keepdims=True)
+        normals = np.where(ok[:, None] & (length > 0), grad / np.maximum(length, 1e-12), 0.0)
+        return self.scene.touched(points, normals, APPROACH)
+
+    def __call__(self, point: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        from scenes.synthetic.groundtruth import friction_truth
+
+        material = self.scene.library.materials[int(self._touched(point)[0][0])]
+        return friction_truth(material, rng, DRAG_SAMPLES)[1]
+
+    def instance(self, points: np.ndarray) -> np.ndarray:
+        """(n,) the instance ids the probe meets at contact points (n, 3)."""
+        return self._touched(points)[1]
 
 
 def min_segment_voxels(segmented: int) -> int:
@@ -83,16 +117,18 @@ def _surfaces(look: np.ndarray, near: np.ndarray, size: int, drags: int) -> list
 
 
 def score_objects(before: "SemanticMesh", after: "SemanticMesh", truth: Any, drags: list[dict],
-                  tolerance: float) -> list[dict]:
+                  tolerance: float, contact_instance: Callable[[np.ndarray], np.ndarray] | None = None) -> list[dict]:
     """Per object of the scene: vertices, true material index, share of vertices with the true class before
     and after, share whose label changed, drags whose contact lay on it. ``truth(points)`` gives (material,
     instance, distance) of the nearest scene surface (``SyntheticScene.closest``); vertices farther than
-    ``tolerance`` from any surface are left out."""
+    ``tolerance`` from any surface are left out. ``contact_instance(points)`` names the object each drag's
+    contact met (``SimulatedProbe.instance``; default: the nearest surface's)."""
     rows = []
     mat_b, inst_b, dist_b = truth(before.vertices)
     mat_a, inst_a, dist_a = truth(after.vertices)
     contacts = np.array([d["point"] for d in drags]).reshape(-1, 3)
-    _, contact_inst, _ = truth(contacts) if len(contacts) else (None, np.zeros(0, dtype=np.int64), None)
+    met = contact_instance or (lambda points: truth(points)[1])
+    contact_inst = met(contacts) if len(contacts) else np.zeros(0, dtype=np.int64)
     for i in np.unique(inst_b[dist_b < tolerance]).tolist():
         sel_b = (inst_b == i) & (dist_b < tolerance)
         sel_a = (inst_a == i) & (dist_a < tolerance)

@@ -385,3 +385,20 @@ def test_intrinsics_and_quaternions() -> None:
     R = quaternion_to_matrix(q)
     assert rotation_error(R).max() < 1e-12
     assert np.allclose(quaternion_to_matrix(matrix_to_quaternion(R)), R, atol=1e-12)
+
+
+def test_a_probe_touches_the_thin_patch_that_covers_a_floor_not_the_floor_beneath_it() -> None:
+    """A 4.5 mm ice patch on a concrete floor: at a point a millimetre above the floor, inside the patch (where
+    a 1 cm voxel's centre can lie), the covered floor's top is as near as any face of the patch (the patch's
+    bottom lies on it); a probe coming down along the normal meets the patch's top."""
+    floor = SceneObject("floor", box(2.0, 2.0, 0.02), "concrete", _pose(z=-0.02))
+    patch = SceneObject("patch", box(0.4, 0.4, 0.0045), "ice", _pose())
+    scene = SyntheticScene("patch", [floor, patch])
+    lib = scene.library
+    points = np.array([[0.05, 0.05, 0.001], [0.6, 0.6, 0.001], [0.05, 0.05, 0.001]])
+    normals = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    closest = scene.closest(points)[0]
+    material, instance, distance = scene.touched(points, normals, approach=0.02)
+    assert [lib.names[m] for m in material[:2]] == ["ice", "concrete"] and instance[:2].tolist() == [2, 1]
+    assert material[2] == closest[2]  # no normal: the closest surface
+    np.testing.assert_allclose(distance[:2], [0.0035, 0.001], atol=1e-5)

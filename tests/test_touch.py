@@ -330,3 +330,28 @@ def test_the_robots_drags_do_not_depend_on_the_order_open3d_keeps_the_voxels_in(
     monkeypatch.setattr(robot, "voxel_segments", lambda smap: tuple(a[::-1] for a in voxel_segments(smap)))
     assert len(first) >= 6
     np.testing.assert_allclose(contacts(), first)
+
+
+def test_the_simulated_probe_answers_with_the_surface_its_approach_meets_not_the_one_it_covers():
+    """The ice scene's 6 mm patch lies on the floor: at the map's voxel centres over the patch the covered
+    floor's top is as near as the patch, and a probe coming down along the map's normal meets the patch;
+    the samples are held-out ice, a consecutive piece of one of its runs."""
+    from fusion.pipeline import map_sequence
+    from fusion.robot import DRAG_SAMPLES, SimulatedProbe
+    from scenes import make_scene
+
+    seq = make_scene("ice", frames=6, width=160, height=120, noise=False)
+    run = map_sequence(seq, segmenter="labels", voxel_size=0.01)
+    patch = next(o["id"] for o in seq.instances if o["name"] == "ice patch")
+    _, _, voxels = voxel_segments(run.map)
+    centres = voxels * 0.01
+    below = seq.scene.raycast(centres + [0.0, 0.0, 0.05], np.array([0.0, 0.0, -1.0])).instance == patch
+    _, nearest, _ = seq.scene.closest(centres)
+    over = centres[below & (nearest != patch)]  # under the patch's top, nearest to the floor it covers
+    assert len(over) >= 10
+    world = SimulatedProbe(seq.scene, run.map)
+    assert np.mean(world.instance(over) == patch) > 0.9
+    samples = world(over[0], np.random.default_rng(0))
+    assert len(samples) == DRAG_SAMPLES
+    assert any(np.array_equal(samples, r[i:i + DRAG_SAMPLES]) for r in heldout_samples("ice")
+               for i in range(len(r) - DRAG_SAMPLES + 1))

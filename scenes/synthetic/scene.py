@@ -150,6 +150,26 @@ class SyntheticScene:
         distance = np.linalg.norm(r["points"].numpy() - pts, axis=1)
         return material, (g + 1).astype(np.uint16), distance
 
+    def touched(self, points: np.ndarray, normals: np.ndarray,
+                approach: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What a probe touches at world points (N, 3) of a reconstructed surface, approaching each along its
+        outward normal (N, 3; zero where unknown) from ``approach`` metres out: (material (N,) uint8, instance
+        (N,) uint16, distance (N,) from the point to the surface it meets). The first surface along the
+        approach is the one touched: the closest one can be a surface another object covers (a floor under a
+        4.5 mm patch is as near to a 1 cm voxel's centre as the patch's top). Where the normal is unknown or
+        the approach meets nothing within twice ``approach``, the closest surface."""
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+        n = np.asarray(normals, np.float64).reshape(-1, 3)
+        material, instance, distance = self.closest(pts)
+        known = np.flatnonzero(np.linalg.norm(n, axis=1) > 0.5)
+        if len(known):
+            hits = self.raycast(pts[known] + approach * n[known], -n[known])
+            met = np.flatnonzero(hits.t_hit <= 2 * approach)
+            at = known[met]
+            material[at], instance[at] = hits.material[met], hits.instance[met]
+            distance[at] = np.abs(hits.t_hit[met] - approach)
+        return material, instance, distance
+
     def occluded(self, origins: np.ndarray, directions: np.ndarray, t_near: float = 0.0,
                  t_far: float = 1.0) -> np.ndarray:
         """(N,) bool: whether anything lies on each ray between ``t_near`` and ``t_far`` (direction units)."""
