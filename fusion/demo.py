@@ -3,7 +3,7 @@
 For each scene (``cone``, ``board``, ``ice``, with sensor noise): map it (``map_sequence``; the mask model's
 instances become map segments), export the vision-only mesh, give every segment large enough a few short
 drags at random points of it (``fusion.robot``: chosen from the map, never from ground truth; each drag
-measures held-out data of the material actually under the contact), export the corrected mesh, and draw
+measures held-out data of the material the probe meets, ``SimulatedProbe``), export the corrected mesh, and draw
 colour, vision-only and after-touch panels with the contacts marked. ``run_demo`` returns the per-object
 rows that ``demo_table`` prints.
 """
