@@ -62,8 +62,9 @@ def _options(a: argparse.Namespace):
 
     from fusion.recording import RecordingOptions
 
-    return RecordingOptions(render=not a.no_render, **{f.name: getattr(a, f.name) for f in fields(RecordingOptions)
-                                                        if f.name != "render" and hasattr(a, f.name)})
+    flags = {"render": not a.no_render, "mask_refine": not getattr(a, "no_mask_refine", False)}
+    return RecordingOptions(**flags, **{f.name: getattr(a, f.name) for f in fields(RecordingOptions)
+                                        if f.name not in flags and hasattr(a, f.name)})
 
 
 # -------------------------------------------------------------------------------------------- commands
@@ -300,6 +301,9 @@ def build_parser() -> argparse.ArgumentParser:
     maps.add_argument("--label-map", metavar="dms|FILE", help="--segformer's classes (default: its stored names): "
                       "dms (the 57 DMS labels) or a JSON list of a name per class (README: segmentation)")
     maps.add_argument("--class-nms", action="store_true", help="NMS within each class of a multi-class --fastsam model")
+    maps.add_argument("--no-mask-refine", action="store_true",
+                      help="threshold the masks as the model gives them, without moving their edges onto the "
+                           "image's (the guided filter: about 1-2 ms a mask at 320x240, 4 times that at 640x480)")
     maps.add_argument("--inference-size", metavar="WxH|native",
                       help="segment images at this size, results upsampled to the image (default: 320x240 for the "
                            "bundled models, which see that size whatever the image; native for --fastsam models)")

@@ -34,7 +34,8 @@ class RecordingOptions:
     ``depth_scale`` stored depth units per metre, replacing the layout's; the ``BAG_OPTIONS`` fields choose
     ROS bag topics and frames; ``segmenter`` "onnx", "labels" or "none", with ``fastsam`` and ``segformer``
     ONNX files of the user's own models, ``label_map`` ("dms" or a JSON file) for a SegFormer without class
-    names and ``class_nms`` for a multi-class YOLOv8-seg; ``inference_size`` "WxH" or "native", the size images
+    names and ``class_nms`` for a multi-class YOLOv8-seg; ``mask_refine`` False thresholds the masks without
+    the guided filter (``segmentation.refine``); ``inference_size`` "WxH" or "native", the size images
     are segmented at (None: the bundled models' 320x240, your own models' native size); ``voxel_size`` and ``depth_max`` in metres (None:
     ``MapSettings``' defaults); ``preset``; ``library`` a material library JSON (None: the shipped one);
     ``device`` Open3D's; ``threads`` onnxruntime threads per model; ``checkpoint_every`` frames between checkpoints (0: never);
@@ -54,6 +55,7 @@ class RecordingOptions:
     segformer: str | None = None
     label_map: str | None = None
     class_nms: bool = False
+    mask_refine: bool = True
     inference_size: str | None = None
     voxel_size: float | None = None
     depth_max: float | None = None
@@ -99,17 +101,19 @@ def segmenter_of(options: RecordingOptions, library) -> Any:
         raise InputError("--fastsam and --segformer go together (both ONNX model files)")
     if (options.label_map or options.class_nms) and not options.fastsam:
         raise InputError("--label-map and --class-nms are options of your own models (--fastsam, --segformer)")
-    if (options.fastsam or options.inference_size) and options.segmenter != "onnx":
-        raise InputError("--fastsam, --segformer and --inference-size are for --segmenter onnx")
-    if not (options.fastsam or options.inference_size):
+    if (options.fastsam or options.inference_size or not options.mask_refine) and options.segmenter != "onnx":
+        raise InputError("--fastsam, --segformer, --inference-size and --no-mask-refine are for --segmenter onnx")
+    if not (options.fastsam or options.inference_size or not options.mask_refine):
         return options.segmenter
     from segmentation import Segmenter, parse_size
 
     if not options.fastsam:
-        return Segmenter.from_default(library, threads=options.threads,
-                                      inference_size=parse_size(options.inference_size))
+        return Segmenter.from_default(library, threads=options.threads, mask_refine=options.mask_refine,
+                                      inference_size=parse_size(options.inference_size)
+                                      if options.inference_size else "bundled")
     return Segmenter(options.fastsam, options.segformer, options.label_map, library, threads=options.threads,
-                     class_nms=options.class_nms, inference_size=parse_size(options.inference_size or "native"))
+                     class_nms=options.class_nms, inference_size=parse_size(options.inference_size or "native"),
+                     mask_refine=options.mask_refine)
 
 
 def _stderr(line: str) -> None:

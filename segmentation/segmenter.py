@@ -113,7 +113,8 @@ class Segmenter:
     ``threads`` is onnxruntime's intra-op thread count per model; ``device`` is "auto" (CUDA when present),
     "cpu" or "cuda". ``conf``, ``iou`` and ``max_det`` are the mask model's score threshold, NMS threshold and
     instance limit; ``mask_size`` its input size if that is dynamic; ``class_nms`` suppresses overlaps only
-    within a class (for a multi-class YOLOv8-seg model; FastSAM has one class). ``inference_size`` (width,
+    within a class (for a multi-class YOLOv8-seg model; FastSAM has one class); ``mask_refine`` guided-filters
+    each mask by the image before its threshold (``segmentation.refine``). ``inference_size`` (width,
     height): an image larger than it is segmented at that size (resized, area-averaged) and the results
     upsampled to the image (probabilities bilinearly, masks to the nearest pixel); None segments every image
     at its own size (see ``predict_parts``)."""
@@ -122,10 +123,11 @@ class Segmenter:
                  label_map: LabelMap | Sequence[str | None] | str | Path | None = None,
                  library: MaterialLibrary | None = None, *, threads: int | None = None, device: str = "auto",
                  conf: float = 0.4, iou: float = 0.9, max_det: int = 100, mask_size: int = DEFAULT_SIZE,
-                 class_nms: bool = False, inference_size: tuple[int, int] | None = None) -> None:
+                 class_nms: bool = False, inference_size: tuple[int, int] | None = None,
+                 mask_refine: bool = True) -> None:
         self.library = library or default_library()
         self.inference_size = check_size(inference_size)
-        self.masks = FastSAM(fastsam, threads, device, conf, iou, max_det, mask_size, class_nms)
+        self.masks = FastSAM(fastsam, threads, device, conf, iou, max_det, mask_size, class_nms, mask_refine)
         self.classes = SegFormer(segformer, threads, device)
         self.label_map = self._label_map(label_map)
 
@@ -151,14 +153,15 @@ class Segmenter:
 
     @classmethod
     def from_default(cls, library: MaterialLibrary | None = None, *, threads: int | None = None,
-                     device: str = "auto", inference_size: tuple[int, int] | None | str = "bundled") -> Segmenter:
+                     device: str = "auto", inference_size: tuple[int, int] | None | str = "bundled",
+                     mask_refine: bool = True) -> Segmenter:
         """The bundled models (``segmentation/models/``, see their model cards), trained on the randomised
         synthetic scenes for the default library's materials; ``inference_size`` "bundled" is the size their
         configuration gives (the models' own 320x240)."""
         cfg = json.loads((MODELS / DEFAULT_CONFIG).read_text(encoding="utf-8"))
         size = tuple(cfg["inference_size"]) if inference_size == "bundled" else inference_size
         return cls(Path(str(MODELS / cfg["fastsam"])), Path(str(MODELS / cfg["segformer"])), library=library,
-                   threads=threads, device=device, inference_size=size, **cfg["thresholds"])
+                   threads=threads, device=device, inference_size=size, mask_refine=mask_refine, **cfg["thresholds"])
 
     @property
     def k(self) -> int:

@@ -228,3 +228,23 @@ def test_process_inference_size_option(cone_small: Path, tmp_path: Path, capsys:
         assert app.main(["process", str(cone_small), "--out", str(tmp_path / "bad"), *args]) == 2
         assert message in capsys.readouterr().err
         assert not (tmp_path / "bad").exists()
+
+
+def test_no_mask_refine_reaches_the_mask_model_and_is_for_the_onnx_segmenter_only(cone_small: Path, tmp_path: Path,
+                                                                                 capsys: pytest.CaptureFixture) -> None:
+    """--no-mask-refine builds the bundled models (at their own inference size) with the masks unrefined; the
+    default keeps the plain "onnx" choice, refined; with label images it is one error line."""
+    from fusion.recording import RecordingOptions, segmenter_of
+
+    lib = default_library()
+    assert segmenter_of(RecordingOptions(), lib) == "onnx"
+    plain = segmenter_of(RecordingOptions(mask_refine=False), lib)
+    assert plain.masks.refine is False and plain.inference_size == Segmenter.from_default(lib).inference_size
+    assert Segmenter.from_default(lib).masks.refine is True
+    with pytest.raises(InputError, match="are for --segmenter onnx"):
+        segmenter_of(RecordingOptions(segmenter="labels", mask_refine=False), lib)
+    assert app.main(["process", str(cone_small), "--out", str(tmp_path / "a"), "--no-render", "--no-mask-refine"]) == 0
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["frames"]["used"] == 12
+    assert app.main(["process", str(cone_small), "--out", str(tmp_path / "b"), "--segmenter", "labels",
+                     "--no-mask-refine"]) == 2
+    assert "are for --segmenter onnx" in capsys.readouterr().err and not (tmp_path / "b").exists()
