@@ -43,7 +43,7 @@ APPROACH = 0.02
 
 
 class SimulatedProbe:
-    """The world's answer to a drag in a synthetic scene: ``probe(point, rng)`` gives ``DRAG_SAMPLES``
+    """The world's answer to a drag in a synthetic scene: called with (point, rng) it gives ``DRAG_SAMPLES``
     consecutive held-out friction samples of the material a probe approaching ``point`` along the map's
     outward surface normal (the TSDF's gradient there) first meets (``scene.touched``), and ``instance(points)``
     the objects it meets at contact points, for scoring. Ground truth answers here only: where to touch is
