@@ -21,6 +21,7 @@ import open3d.core as o3c
 from fusion import MapSettings, SemanticMap, load_map, save_map, write_ply
 from fusion.grid import DEFAULT_BLOCK_COUNT
 from fusion.sizing import presize
+from fusion.layout import o3c_dtype
 from fusion.inputs import UNKNOWN_LABEL
 from inference.library import default_library
 from scenes import make_scene
@@ -44,10 +45,12 @@ def _labels(frame, k: int) -> np.ndarray:
 
 
 class _Plain:
-    """Open3D's VoxelBlockGrid with tsdf, weight and colour, integrated the way its examples do."""
+    """Open3D's VoxelBlockGrid with tsdf, weight and colour (in the map's dtypes), integrated the way its
+    examples do."""
 
     def __init__(self, voxel_size: float, trunc_voxels: float, depth_max: float):
-        self.grid = o3d.t.geometry.VoxelBlockGrid(("tsdf", "weight", "color"), (o3c.float32,) * 3, (1, 1, 3),
+        names = ("tsdf", "weight", "color")
+        self.grid = o3d.t.geometry.VoxelBlockGrid(names, tuple(o3c_dtype(n) for n in names), (1, 1, 3),
                                                   voxel_size, 8, 1024, o3c.Device("CPU:0"))
         self.trunc, self.depth_max = trunc_voxels, depth_max
 
@@ -56,7 +59,7 @@ class _Plain:
         # Converted as the map converts them (fusion.integrate.integrate_geometry): colour in one pass, depth
         # without a copy.
         d = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth)))
-        c = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.divide(color, np.float32(255), dtype=np.float32)))
+        c = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.asarray(color, dtype=np.float32)))
         blocks = self.grid.compute_unique_block_coordinates(d, intr, extr, 1.0, self.depth_max, self.trunc)
         self.grid.integrate(blocks, d, c, intr, extr, 1.0, self.depth_max, self.trunc)
 

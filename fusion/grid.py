@@ -1,10 +1,10 @@
 """``SemanticMap``: a TSDF on Open3D's ``VoxelBlockGrid`` whose voxels also carry class and friction beliefs.
 
 Seed paper section III-A: a KinectFusion-style signed distance field that also stores semantics. Grid
-attributes per voxel: ``tsdf`` and ``weight`` (Open3D's, tsdf in units of ``sdf_trunc``), ``color`` (RGB 0..255),
-``beta`` (k, the Dirichlet of eq. 4-5), ``segment`` (id, confidence; ``fusion.segments``) and, with the dense
-layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each,
-the Normal-Gamma of every class; see ``fusion.ng_store``). All float32.
+attributes per voxel: ``tsdf`` and ``weight`` (Open3D's, tsdf in units of ``sdf_trunc``), ``color`` (RGB 0..255
+times ``fusion.layout.COLOR_UNIT``), ``beta`` (k, the Dirichlet of eq. 4-5), ``segment`` (id, confidence; ``fusion.segments``)
+and, with the dense layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each, the Normal-Gamma of every class; see
+``fusion.ng_store``). Float32, except ``weight`` and ``color`` (``STORED_DTYPES``).
 
 A voxel's integer coordinates ``v`` put it at ``v * voxel_size`` in the world (Open3D's convention); block
 ``floor(v / res)`` holds it at local index ``x + res * y + res^2 * z``. A stored ``beta`` is either all zeros
@@ -34,7 +34,8 @@ from fusion import probe as _probe
 from fusion import query as _query
 from inference.touch import TouchModel
 from fusion.segments import Segments
-from fusion.ng_store import NG_NAMES, DenseNormalGamma, NormalGammaStore, SparseNormalGamma
+from fusion.ng_store import DenseNormalGamma, NormalGammaStore, SparseNormalGamma
+from fusion.layout import attribute_channels, attribute_dtype, o3c_dtype
 from fusion.settings import MapSettings
 
 DEFAULT_BLOCK_COUNT = 1024
@@ -49,14 +50,6 @@ BLOCK_TABLE_CELLS = 1 << 24
 at 1 cm spans 52 x 52 x 18 blocks."""
 BETA_FLOOR = float(np.finfo(np.float32).tiny)
 """Smallest stored Dirichlet parameter (float32's smallest normal number)."""
-
-
-def attribute_channels(k: int, ng_layout: str) -> dict[str, int]:
-    """Grid attribute names and channel counts for k classes and a Normal-Gamma layout (all float32)."""
-    channels = {"tsdf": 1, "weight": 1, "color": 3, "beta": k, "segment": 2}
-    if ng_layout == "dense":
-        channels.update({name: k for name in NG_NAMES})
-    return channels
 
 
 def _device(device: str | o3c.Device) -> o3c.Device:
@@ -170,28 +163,34 @@ class SemanticMap:
         return self.grid.attribute(name).reshape((-1, self.channels[name]))
 
     def attribute_view(self, name: str) -> np.ndarray:
-        """(rows, channels) float32 numpy view of attribute ``name`` in the grid's own memory (CPU maps only;
-        valid until the grid grows)."""
+        """(rows, channels) numpy view of attribute ``name`` in the grid's own memory, in its stored dtype
+        (``attribute_dtype``; CPU maps only; valid until the grid grows)."""
         view = self._rows(name).numpy()
         if not (view.flags.c_contiguous and view.flags.writeable):
             raise RuntimeError(f"attribute {name!r} is not a writable contiguous view")  # Open3D's are
         return view
 
     def read_attribute(self, name: str, flat: np.ndarray) -> np.ndarray:
-        """(n, channels) float32 copy of attribute ``name`` at flat indices (all >= 0)."""
+        """(n, channels) float32 copy of attribute ``name`` at flat indices (all >= 0), in stored units."""
         flat = np.asarray(flat, dtype=np.int64)
         if self.on_cpu:
-            return np.take(self._rows(name).numpy(), flat, axis=0)
-        return self._rows(name)[o3c.Tensor.from_numpy(flat).to(self.device)].cpu().numpy()
+            rows = np.take(self._rows(name).numpy(), flat, axis=0)
+        else:
+            rows = self._rows(name)[o3c.Tensor.from_numpy(flat).to(self.device)].cpu().numpy()
+        return rows.astype(np.float32, copy=False)
 
     def write_attribute(self, name: str, flat: np.ndarray, values: np.ndarray) -> None:
-        """Set attribute ``name`` at flat indices (all >= 0, no repeats) to ``values`` (n, channels)."""
+        """Set attribute ``name`` at flat indices (all >= 0, no repeats) to ``values`` (n, channels), in stored
+        units (rounded and clipped to the range of an integer dtype)."""
         flat = np.asarray(flat, dtype=np.int64)
         ch = self.channels[name]
-        values = np.ascontiguousarray(values, dtype=np.float32).reshape(len(flat), ch)
+        dtype = np.dtype(attribute_dtype(name))
+        if dtype.kind == "u":
+            values = np.clip(np.rint(values), 0, np.iinfo(dtype).max)
+        values = np.ascontiguousarray(values, dtype=dtype).reshape(len(flat), ch)
         if self.on_cpu:
             # Rows as single records: numpy's scatter moves each row at once instead of element by element.
-            record = np.dtype((np.void, 4 * ch))
+            record = np.dtype((np.void, dtype.itemsize * ch))
             self._rows(name).numpy().view(record)[flat, 0] = values.view(record)[:, 0]
             return
         rows = self._rows(name)
@@ -244,7 +243,7 @@ class SemanticMap:
 
     def grid_bytes_per_voxel(self) -> int:
         """Bytes of grid attributes per voxel (every voxel of every block of the capacity holds them)."""
-        return 4 * sum(self.channels.values())
+        return sum(np.dtype(attribute_dtype(name)).itemsize * ch for name, ch in self.channels.items())
 
     def memory(self) -> dict[str, int]:
         """Bytes held: ``grid`` (attributes at capacity), ``normal_gamma_table`` (sparse layout's table),
@@ -294,7 +293,7 @@ class SemanticMap:
     def _new_grid(self, blocks: int) -> o3d.t.geometry.VoxelBlockGrid:
         s = self.settings
         return o3d.t.geometry.VoxelBlockGrid(
-            tuple(self.channels), (o3c.float32,) * len(self.channels), tuple(self.channels.values()),
+            tuple(self.channels), tuple(o3c_dtype(name) for name in self.channels), tuple(self.channels.values()),
             s.voxel_size, s.block_resolution, int(blocks), self.device)
 
     # -- operations (each lives in its own module) ----------------------------------------------------------

@@ -31,6 +31,7 @@ from inference.dirichlet import add_class_shares, add_vision_evidence, row_sums
 from inference.errors import InputError
 from fusion.inputs import (UNKNOWN_LABEL, Camera, Semantics, as_camera, as_color, as_depth, as_instances, as_pose,
                            as_semantics)
+from fusion.layout import MAX_WEIGHT
 from fusion.segments import fuse_majority, integrate_instances
 
 try:
@@ -93,17 +94,22 @@ class FrameBlocks(NamedTuple):
 
 def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, cam: Camera,
                        T_wc: np.ndarray) -> FrameBlocks:
-    """Open3D's own TSDF and colour integration of the frame; returns the frame's blocks."""
+    """Open3D's own TSDF and colour integration of the frame (RGB 0..255 into the grid's uint16 colour,
+    ``fusion.layout``; weights held at ``MAX_WEIGHT`` once a voxel could pass it); returns the frame's
+    blocks."""
     s = smap.settings
     dev = smap.device
     intr = o3c.Tensor(cam.K)
     extr = o3c.Tensor(np.linalg.inv(T_wc))
     d_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth)).to(dev))
-    c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.divide(color, np.float32(255), dtype=np.float32)).to(dev))
+    c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.asarray(color, dtype=np.float32)).to(dev))
     blocks = smap.grid.compute_unique_block_coordinates(d_img, intr, extr, 1.0, s.depth_max,
                                                         s.trunc_voxel_multiplier)
     smap.make_room(len(blocks))
     smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
+    if smap.frames_integrated >= MAX_WEIGHT:  # a frame adds at most 1 to a weight
+        weight = smap.grid.attribute("weight").reshape((-1,))  # a view of the grid's memory
+        weight[weight > MAX_WEIGHT] = MAX_WEIGHT
     smap.last_block_coords = blocks
     # Looked up now, while Open3D's worker threads are awake: the same find costs ten times more later.
     buffer, _ = smap.grid.hashmap().find(blocks)

@@ -85,7 +85,7 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
     vertices = m.vertex.positions.cpu().numpy().astype(np.float32)
     triangles = m.triangle.indices.cpu().numpy().astype(np.int32).reshape(-1, 3)
     normals = m.vertex.normals.cpu().numpy().astype(np.float32) if "normals" in m.vertex else None
-    rgb = (np.clip(m.vertex.colors.cpu().numpy(), 0.0, 1.0) * 255).round().astype(np.uint8)
+    rgb = np.clip(m.vertex.colors.cpu().numpy(), 0.0, 255.0).round().astype(np.uint8)  # RGB 0..255 (fusion.layout)
     del m  # Open3D's copy of the surface (a room's 110 MB) is not kept through the query
     q = vertex_query(smap, vertices, normals)
     label = np.where(q.observed, q.label, UNKNOWN_LABEL).astype(np.uint8)

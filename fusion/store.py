@@ -8,10 +8,9 @@ load):
   ``kappa``, ``b``, ``gamma``): ``NAME_mask``, the bits (``np.packbits``, little bit order) of the n * res^3
   voxels, block by block in Open3D's local order, whose row is not all zeros, and ``NAME`` (m, channels),
   those rows. Most allocated voxels are empty and most hold no class evidence, so this is a fraction of
-  the grid's size. Rows are float32, except (``COMPACT``) ``weight`` as uint16 (Open3D's weights count
-  frames: exact while below 65536, else float32) and, unless saved ``exact``, ``tsdf`` and ``color`` as
-  float16 (a TSDF step of at most 2^-11 of the truncation distance, 0.02 mm at 1 cm voxels; colour within
-  0.06 of 255). Members that compress well (masks, ``beta``, ``segment``, the tables) are deflated
+  the grid's size. Rows are in the grid's own dtypes (float32; ``weight`` and ``color`` uint16, colour in
+  the grid's units, ``fusion.layout``) except, unless saved ``exact``, ``tsdf`` as float16 (a TSDF step
+  of at most 2^-11 of the truncation distance, 0.02 mm at 1 cm voxels). Members that compress well (masks, ``beta``, ``segment``, the tables) are deflated
   (level 1); float16 rows, which do not, are stored. Checkpoints are saved ``exact`` (a resumed run gives
   the same map bit for bit); ``map.npz`` compact;
 - with the sparse layout, its table: ``ng_keys`` (m, 3) int32 and ``ng_a``, ``ng_kappa``, ``ng_b``,
@@ -42,20 +41,24 @@ from inference.errors import InputError
 from inference.library import library_from_dict
 from inference.presets import Preset
 from scenes.formats.files import atomic_write
-from fusion.grid import DEFAULT_BLOCK_COUNT, SemanticMap, attribute_channels
+from fusion.grid import DEFAULT_BLOCK_COUNT, SemanticMap
+from fusion.layout import COLOR_UNIT, attribute_channels, attribute_dtype
 from fusion.ng_store import NG_NAMES, SparseNormalGamma
 from fusion.query import kernels
 from fusion.segments import Segments
 from fusion.settings import MapSettings
 
 FORMAT = "touchmap-map"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 """2: voxel segments (grid attribute ``segment``) and the segment table with the drag records; later the
-optional ``cameras``. 3: members deflated, ``weight`` uint16, ``tsdf`` and ``color`` float16 (``COMPACT``)."""
-READS = (2, 3)
+optional ``cameras``. 3: members deflated, ``weight`` uint16, ``tsdf`` and ``color`` float16 (``COMPACT``).
+4: ``color`` uint16 in the grid's units (RGB x ``COLOR_UNIT``; before, float16 or float32 RGB / 255)."""
+READS = (2, 3, 4)
 """Versions ``load_map`` reads."""
-COMPACT = {"weight": ("<u2",), "tsdf": ("<f2",), "color": ("<f2",)}
-"""Attributes that may be stored in other dtypes than float32 (loaded as float32)."""
+COMPACT = {"weight": ("<u2",), "tsdf": ("<f2",), "color": ("<u2", "<f2")}
+"""Attributes that may be stored in other dtypes than float32 (float16 colour: versions 3 and before)."""
+OLD_COLOR_UNIT = 255.0 * COLOR_UNIT
+"""Stored colour of versions 2 and 3 (RGB / 255) times this is the grid's."""
 DEFLATE_LEVEL = 1
 """zlib level of deflated members: beta rows shrink about 20x at level 1, at 200 MB/s here."""
 CHUNK_BLOCKS = 512
@@ -105,28 +108,21 @@ class _UsedRows:
     def __init__(self, smap: SemanticMap, name: str, buf: np.ndarray, exact: bool):
         self._smap, self._name, self._buf = smap, name, buf
         self._view = smap.attribute_view(name) if smap.on_cpu and kernels is not None else None
-        bits, used_rows, top, integral = [], 0, 0.0, True
+        bits, used_rows = [], 0
         for part in self._parts():  # a chunk's voxels (but the last's) are a multiple of 8: its bits pack alone
             used = self._used(part)
             bits.append(np.packbits(used, bitorder=_BITS))
             used_rows += int(used.sum())
-            if name == "weight" and used.any():
-                kept = self._gather(part, used)
-                top, integral = max(top, float(kept.max())), integral and np.array_equal(kept, np.round(kept))
         self.bits = np.concatenate(bits) if bits else np.zeros(0, dtype=np.uint8)
         self.shape = (used_rows, smap.channels[name])
-        self.dtype = np.dtype(np.float32)
-        if name == "weight" and used_rows and top < 65536 and integral:
-            self.dtype = np.dtype(np.uint16)
-        elif name in ("tsdf", "color") and not exact:
-            self.dtype = np.dtype(np.float16)
+        self.dtype = np.dtype(np.float16 if name == "tsdf" and not exact else attribute_dtype(name))
 
     def _parts(self) -> Any:
         """``buf``'s blocks, ``CHUNK_BLOCKS`` at a time."""
         return (self._buf[s:s + CHUNK_BLOCKS] for s in range(0, len(self._buf), CHUNK_BLOCKS))
 
     def _rows(self, part: np.ndarray) -> np.ndarray:
-        """The rows of every voxel of the blocks ``part`` (a copy)."""
+        """The rows of every voxel of the blocks ``part`` (a float32 copy)."""
         r3 = self._smap.voxels_per_block
         return self._smap.read_attribute(self._name, (part[:, None] * r3 + np.arange(r3)).reshape(-1))
 
@@ -234,7 +230,7 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
                 _expect(members, "cameras", "<f8", (None, 4, 4), where)
             smap = SemanticMap(library, preset, block_count=max(n, DEFAULT_BLOCK_COUNT), device=device,
                                **settings.to_dict())
-            _fill(smap, npz, masks, sparse, where)
+            _fill(smap, npz, masks, sparse, where, meta["version"])
             smap.segments = _segments(npz, k, where)
             _check_segment_ids(smap, npz, where)
             smap.frames_integrated = frames
@@ -300,9 +296,10 @@ def _meta(raw: np.ndarray, where: str) -> dict:
     return meta
 
 
-def _fill(smap: SemanticMap, npz: Any, masks: dict[str, np.ndarray], sparse: bool, where: str) -> None:
+def _fill(smap: SemanticMap, npz: Any, masks: dict[str, np.ndarray], sparse: bool, where: str,
+          version: int) -> None:
     """Allocate the file's blocks and copy every array in, checking values are finite, weights >= 0 and
-    Dirichlet / Normal-Gamma parameters > 0."""
+    Dirichlet / Normal-Gamma parameters > 0; colour of ``version`` 3 and before converted to the grid's."""
     keys = npz["block_keys"]
     if len(keys):
         if len(np.unique(keys, axis=0)) != len(keys):
@@ -313,7 +310,10 @@ def _fill(smap: SemanticMap, npz: Any, masks: dict[str, np.ndarray], sparse: boo
         r3 = smap.voxels_per_block
         flat = (buf.cpu().numpy().astype(np.int64)[:, None] * r3 + np.arange(r3)).reshape(-1)
         for name in smap.channels:
-            smap.write_attribute(name, flat[masks[name]], _checked(npz, name, where))
+            rows = _checked(npz, name, where)
+            if name == "color" and version < 4:
+                rows = rows * np.float32(OLD_COLOR_UNIT)
+            smap.write_attribute(name, flat[masks[name]], rows)
     if sparse:
         ng_keys = npz["ng_keys"]
         if len(ng_keys):

@@ -25,6 +25,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 from inference.errors import InputError
+from fusion.layout import o3c_dtype
 
 _ODOMETRY = o3d.t.pipelines.odometry
 METHODS = {"hybrid": _ODOMETRY.Method.Hybrid, "point_to_plane": _ODOMETRY.Method.PointToPlane}
@@ -133,7 +134,7 @@ class ModelView:
             raise InputError("tracking needs a map with a surface; the frames so far gave none")
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(mesh.vertex.positions.to(o3c.float32), mesh.triangle.indices.to(o3c.uint32))
-        self._colors = mesh.vertex.colors.numpy().astype(np.float32)
+        self._colors = mesh.vertex.colors.numpy().astype(np.float32)  # RGB 0..255 (fusion.layout)
         self._triangles = mesh.triangle.indices.numpy().astype(np.int64)
 
     def render(self, smap, K: np.ndarray, T_wc: np.ndarray, depth: np.ndarray, width: int, height: int,
@@ -156,7 +157,7 @@ class ModelView:
         tri = self._triangles[np.where(ok, ids, 0)]
         w = np.stack([1.0 - uv[..., 0] - uv[..., 1], uv[..., 0], uv[..., 1]], axis=-1)[..., None]
         rgb = (self._colors[tri] * w).sum(axis=-2)
-        return z, np.where(ok[..., None], np.clip(rgb * 255.0 + 0.5, 0, 255), 0).astype(np.uint8)
+        return z, np.where(ok[..., None], np.clip(rgb + 0.5, 0, 255), 0).astype(np.uint8)
 
 
 def view_mesh(smap, blocks: o3c.Tensor) -> o3d.t.geometry.TriangleMesh:
@@ -169,7 +170,7 @@ def view_mesh(smap, blocks: o3c.Tensor) -> o3d.t.geometry.TriangleMesh:
     keys = keys[found]
     src = src[found].cpu().numpy().astype(np.int64)
     names = ("tsdf", "weight", "color")
-    sub = o3d.t.geometry.VoxelBlockGrid(names, (o3c.float32,) * 3, (1, 1, 3), s.voxel_size, s.block_resolution,
+    sub = o3d.t.geometry.VoxelBlockGrid(names, tuple(o3c_dtype(n) for n in names), (1, 1, 3), s.voxel_size, s.block_resolution,
                                         max(16, 2 * len(src)), smap.device)
     dst, _ = sub.hashmap().activate(keys)
     dst = dst.cpu().numpy().astype(np.int64)

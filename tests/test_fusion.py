@@ -73,26 +73,43 @@ def noisy_map() -> SemanticMap:
     return build(noise=True)
 
 
-def test_geometry_equals_plain_open3d_integration():
-    """Same frames (with depth noise) into a plain Open3D grid: identical vertices, triangles and colours."""
-    seq, frames = sequence(noise=True)
-    plain = o3d.t.geometry.VoxelBlockGrid(("tsdf", "weight", "color"), (o3c.float32,) * 3, (1, 1, 3), VOXEL, 8,
-                                          1024, o3c.Device("CPU:0"))
-    K = o3c.Tensor(seq.intrinsics.matrix())
+def _plain_mesh(frames, K, dtypes, color_unit: float) -> o3d.t.geometry.TriangleMesh:
+    """Open3D's own grid of tsdf, weight and colour in ``dtypes``, fed colour as RGB / ``color_unit``."""
+    plain = o3d.t.geometry.VoxelBlockGrid(("tsdf", "weight", "color"), dtypes, (1, 1, 3), VOXEL, 8, 1024,
+                                          o3c.Device("CPU:0"))
     for f in frames:
         ext = o3c.Tensor(np.linalg.inv(f.pose))
         depth = o3d.t.geometry.Image(o3c.Tensor(f.depth))
-        color = o3d.t.geometry.Image(o3c.Tensor(f.color.astype(np.float32) / 255))
+        color = o3d.t.geometry.Image(o3c.Tensor(f.color.astype(np.float32) / np.float32(color_unit)))
         blocks = plain.compute_unique_block_coordinates(depth, K, ext, 1.0, DEPTH_MAX, 4.0)
         plain.integrate(blocks, depth, color, K, ext, 1.0, DEPTH_MAX, 4.0)
-    ref = plain.extract_triangle_mesh(MapSettings().open3d_weight_threshold)  # a voxel seen once counts
+    return plain.extract_triangle_mesh(MapSettings().open3d_weight_threshold)  # a voxel seen once counts
+
+
+def test_geometry_equals_plain_open3d_integration():
+    """Same frames (with depth noise) into a plain Open3D grid of the map's layout (uint16 weight and colour):
+    identical vertices, triangles and colours."""
+    seq, frames = sequence(noise=True)
+    ref = _plain_mesh(frames, o3c.Tensor(seq.intrinsics.matrix()), (o3c.float32, o3c.uint16, o3c.uint16), 1.0)
     ours = canonical(noisy_map().extract_mesh("rgb"))
     order = np.lexsort(ref.vertex.positions.numpy().T[::-1])
     assert len(ours[0]) > 10000
     assert np.array_equal(ours[0], ref.vertex.positions.numpy()[order])
     assert len(ours[1]) == len(ref.triangle.indices)
-    rgb = (np.clip(ref.vertex.colors.numpy()[order], 0, 1) * 255).round().astype(np.uint8)
+    rgb = np.clip(ref.vertex.colors.numpy()[order], 0, 255).round().astype(np.uint8)
     assert np.array_equal(ours[3], rgb)
+
+
+def test_the_compact_layout_meshes_as_a_float32_grid_does():
+    """uint16 weights and colours (fusion.layout) against Open3D's float32 grid of the same frames: the same
+    vertices, colours within one level of 255."""
+    seq, frames = sequence(noise=True)
+    ref = _plain_mesh(frames, o3c.Tensor(seq.intrinsics.matrix()), (o3c.float32,) * 3, 255.0)
+    ours = canonical(noisy_map().extract_mesh("rgb"))
+    order = np.lexsort(ref.vertex.positions.numpy().T[::-1])
+    assert np.array_equal(ours[0], ref.vertex.positions.numpy()[order])
+    rgb = np.clip(ref.vertex.colors.numpy()[order] * 255, 0, 255)
+    assert np.abs(ours[3].astype(np.float64) - rgb).max() <= 1.0
 
 
 def test_uint16_depth_matches_float_depth():
@@ -115,7 +132,8 @@ def test_grid_grows_beyond_initial_block_count():
         m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
     assert m.block_count() > 16 and m.capacity() >= m.block_count()
     mem = m.memory()
-    assert mem["grid"] == m.capacity() * 512 * (1 + 1 + 3 + LIB.k + 2) * 4  # tsdf, weight, colour, beta, segment
+    # float32 tsdf, beta, segment; uint16 weight, colour
+    assert mem["grid"] == m.capacity() * 512 * ((1 + LIB.k + 2) * 4 + (1 + 3) * 2)
 
 
 # -- semantics ------------------------------------------------------------------------------------------------
@@ -711,20 +729,22 @@ def test_ground_truth_per_vertex_compiled_is_the_numpy_reference():
 
 
 def test_a_version_2_map_still_loads(tmp_path):
-    """Maps written before the compact format (version 2: every member stored, float32) load as they were."""
+    """Maps written before the compact format (version 2: every member stored, float32, colour RGB / 255) load
+    as they were."""
     from fusion import store
     m = build(voxel_size=0.04)
-    path = save_map(m, tmp_path / "v3.npz", exact=True)
+    path = save_map(m, tmp_path / "v4.npz", exact=True)
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(arrays["meta"].tobytes())
     meta["version"] = 2
     arrays["weight"] = arrays["weight"].astype(np.float32)
+    arrays["color"] = arrays["color"] / np.float32(255 * 255)  # the grid's uint16 RGB x 255 as RGB / 255
     np.savez(tmp_path / "v2.npz", **{**arrays, "meta": np.frombuffer(json.dumps(meta).encode(), np.uint8)})
     sa, sb = voxel_table(m), voxel_table(load_map(tmp_path / "v2.npz"))
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
-    assert store.FORMAT_VERSION == 3
+    assert store.FORMAT_VERSION == 4
 
 
 def test_save_is_atomic_and_leaves_no_temporary_files(tmp_path):
@@ -828,3 +848,17 @@ def test_device_tensor_path_matches_numpy_views(monkeypatch):
     sa, sb = voxel_table(slow), voxel_table(fast)
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
+
+
+def test_weights_stay_at_the_cap_once_a_voxel_could_pass_it():
+    """uint16 weights end at 65535: a map that has integrated MAX_WEIGHT frames holds every weight there."""
+    from fusion.layout import MAX_WEIGHT
+    seq, frames = sequence()
+    m = SemanticMap(LIB, voxel_size=VOXEL)
+    m.integrate(frames[0].depth, frames[0].color, None, seq.intrinsics, frames[0].pose)
+    flat = np.flatnonzero(m.attribute_view("weight")[:, 0] > 0)
+    m.write_attribute("weight", flat, np.full((len(flat), 1), MAX_WEIGHT))
+    m.frames_integrated = MAX_WEIGHT
+    m.integrate(frames[0].depth, frames[0].color, None, seq.intrinsics, frames[0].pose)
+    assert m.attribute_view("weight").max() == MAX_WEIGHT
+    assert m.attribute_view("weight").dtype == np.uint16
