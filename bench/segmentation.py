@@ -81,10 +81,11 @@ def _scene_rows(seg: Segmenter) -> list[dict]:
         if named:
             row.update(target=f">= {NAMED_MIOU_TARGET:g}", ok=bool(sc.miou_fused >= NAMED_MIOU_TARGET))
         rows.append(row)
-        m = sc.instances
+        m, v = sc.instances, sc.instances_seen
         row = {"name": f"objects matched by a mask at IoU >= {MATCH_IOU:g}, {scene}", "value": m.matched_share,
                "unit": "", "note": f"{m.matched}/{m.objects} objects (of >= 100 px, per frame); "
-                                   f"{m.shared_share:.0%} share a mask with another object"}
+                                   f"{m.shared_share:.0%} share a mask with another object; "
+                                   f"{v.matched}/{v.objects} of those not camouflaged"}
         if named:
             row.update(target=f">= {MATCHED_TARGET:g}", ok=bool(m.matched_share >= MATCHED_TARGET))
         rows.append(row)

@@ -204,10 +204,13 @@ def camouflage_scores(segmenter: Segmenter, scene: str, frames: int = 3, width: 
 @dataclass(frozen=True)
 class SceneScores(PipelineConfusions):
     """Scores of a segmenter on frames of one synthetic scene, a camouflaged object counted as the material
-    it imitates: the pipeline's confusions and the mask model's instance matching."""
+    it imitates: the pipeline's confusions and the mask model's instance matching, of every object
+    (``instances``) and of the objects not camouflaged (``instances_seen``: one that looks like what it lies
+    on, as the ice scene's patch, has no edge in the image to be cut at)."""
 
     scene: str
     instances: InstanceMatching
+    instances_seen: InstanceMatching
     frames: int
 
 
@@ -227,11 +230,15 @@ def scene_scores(segmenter: Segmenter, scene: str, frames: int = 8, width: int =
     seq = make_scene(scene, frames=frames, width=width, height=height)
     k = segmenter.k
     seg_conf, fused_conf = np.zeros((k, k), np.int64), np.zeros((k, k), np.int64)
-    matching = InstanceMatching(0, 0, 0)
+    matching = seen = InstanceMatching(0, 0, 0)
+    camouflaged = np.array(camouflaged_ids(seq), dtype=np.int64)
     for frame in seq.frames:
         parts = segmenter.predict_parts(frame.color)
         truth = apparent_labels(seq, frame.labels, frame.instances)
         seg_conf += confusion(parts.class_probs.argmax(axis=2), truth, k)
         fused_conf += confusion(parts.probs.argmax(axis=2), truth, k)
         matching += instance_matching(parts.instances.masks, frame.instances)
-    return SceneScores(seg_conf, fused_conf, scene=scene, instances=matching, frames=len(seq.frames))
+        seen += instance_matching(parts.instances.masks,
+                                  np.where(np.isin(frame.instances, camouflaged), 0, frame.instances))
+    return SceneScores(seg_conf, fused_conf, scene=scene, instances=matching, instances_seen=seen,
+                       frames=len(seq.frames))

@@ -385,3 +385,32 @@ def test_instance_masks_are_refined_inside_their_boxes_and_not_without_a_guide()
     small, _ = instance_masks(np.ones((1, 1), np.float32), protos, np.array([[22.0, 12.0, 31.0, 40.0]], np.float32),
                               lb, 64, 64, guide=ImageGuide(rgb))
     np.testing.assert_array_equal(small[0, 12:40, 22:31], refined[0, 12:40, 22:31])
+
+
+def test_scene_matching_also_counts_the_objects_not_camouflaged() -> None:
+    """A mask model that merges the ice scene's patch (which looks like the floor it lies on) into the floor
+    and cuts every other object exactly: the patch is the one object unmatched, and the count of the objects
+    not camouflaged leaves it out."""
+    from types import SimpleNamespace
+
+    from scenes import make_scene
+    from segmentation.evaluation import camouflaged_ids, scene_scores
+
+    seq = make_scene("ice", frames=2, width=160, height=120)
+    patch = camouflaged_ids(seq)
+    floor = next(o["id"] for o in seq.instances if o["name"] == "floor")
+    frames = iter(seq.frames)
+
+    class MergingPatchIntoFloor:
+        k = default_library().k
+
+        def predict_parts(self, rgb: np.ndarray) -> SimpleNamespace:
+            inst = next(frames).instances
+            merged = np.where(np.isin(inst, patch), floor, inst)
+            masks = np.stack([merged == i for i in np.unique(merged) if i > 0])
+            probs = np.full(rgb.shape[:2] + (self.k,), 1.0 / self.k, dtype=np.float32)
+            return SimpleNamespace(instances=SimpleNamespace(masks=masks), class_probs=probs, probs=probs)
+
+    sc = scene_scores(MergingPatchIntoFloor(), "ice", frames=2, width=160, height=120)
+    assert len(patch) == 1 and sc.instances.objects - sc.instances_seen.objects == 2  # the patch in both frames
+    assert sc.instances.matched == sc.instances_seen.matched == sc.instances_seen.objects
