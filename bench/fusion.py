@@ -177,7 +177,7 @@ def run() -> list[dict]:
     mem = smap.memory()
     dense = SemanticMap(lib, voxel_size=0.01, ng_layout="dense", block_count=1)
     rows.append({"name": "bytes per allocated voxel, sparse Normal-Gamma", "value": smap.grid_bytes_per_voxel(),
-                 "unit": "B", "note": f"tsdf, weight, colour, beta (k = 12) float32; + "
+                 "unit": "B", "note": f"tsdf, beta (k = {lib.k}), segment float32, weight and colour uint16; + "
                                       f"{3 * 4 + 4 * lib.k * 4} B per probed voxel in the side table"})
     rows.append({"name": "bytes per allocated voxel, dense Normal-Gamma", "value": dense.grid_bytes_per_voxel(),
                  "unit": "B", "note": "plus a, kappa, b, gamma (k each) in every voxel"})
