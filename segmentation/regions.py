@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from segmentation.fastsam import box_slices
+from segmentation.fastsam import Instances, box_slices
 
 
 def mask_regions(masks: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -51,6 +51,38 @@ def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = M
     present[key[inside]] = True
     index = (np.cumsum(present) - 1).astype(np.int32)  # the keys in use, numbered in order
     return np.where(inside, index[key], -1).reshape(regions.shape).astype(np.int32)
+
+
+def split_by_class(instances: Instances, top: np.ndarray, k: int, share: float = MIN_CLASS_SHARE) -> Instances:
+    """Each mask cut by the per-pixel top class ``top`` (H×W, < k) as ``class_regions`` cuts a region: a class
+    that holds at least ``share`` of the mask's pixels keeps a mask of its own (its box the part's, its score
+    the mask's), the mask's other pixels join its dominant class. A mask over a wooden table top and the
+    flooring around it is two objects to the classifier; on the choosing scenes (``random-room:70001-70006``,
+    ``random:7001-7004``, 8 frames each) objects matched at IoU 0.7 went from 403 to 421 of 465 (416 at a
+    share of 0.25). A mask that is cut gives way to its parts, largest first, in its place."""
+    boxes, scores, masks = [], [], []
+    h, w = instances.masks.shape[1:] if len(instances) else top.shape
+    for i, (rows, cols) in enumerate(box_slices(instances.boxes, h, w)):
+        inside = instances.masks[i, rows, cols]
+        t = top[rows, cols]
+        counts = np.bincount(t[inside].astype(np.int64), minlength=k)
+        kept = np.flatnonzero(counts >= max(share * counts.sum(), 1))
+        if len(kept) <= 1:
+            boxes.append(instances.boxes[i]), scores.append(instances.scores[i]), masks.append(instances.masks[i])
+            continue
+        t = np.where(np.isin(t, kept), t, counts.argmax())
+        for c in kept[np.argsort(-counts[kept], kind="stable")]:
+            part = inside & (t == c)
+            ys, xs = np.nonzero(part)
+            full = np.zeros((h, w), dtype=bool)
+            full[rows, cols] = part
+            boxes.append(np.array([cols.start + xs.min(), rows.start + ys.min(), cols.start + xs.max() + 1,
+                                   rows.start + ys.max() + 1], dtype=instances.boxes.dtype))
+            scores.append(instances.scores[i])
+            masks.append(full)
+    if len(masks) == len(instances):
+        return instances
+    return Instances(np.stack(boxes), np.asarray(scores, dtype=instances.scores.dtype), np.stack(masks))
 
 
 def average_in_regions(probs: np.ndarray, regions: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
 from segmentation.fastsam import DEFAULT_SIZE, FastSAM, Instances
 from segmentation.labels import LabelMap, label_map_from
-from segmentation.regions import average_in_regions, class_regions, mask_regions
+from segmentation.regions import average_in_regions, class_regions, mask_regions, split_by_class
 from segmentation.segformer import SegFormer
 
 MODELS = resources.files("segmentation") / "models"
@@ -23,7 +23,8 @@ DEFAULT_CONFIG = "default.json"
 
 
 class SegmentationParts:
-    """What ``Segmenter.predict_parts`` computes for one image: the FastSAM instances, the SegFormer
+    """What ``Segmenter.predict_parts`` computes for one image: the FastSAM instances (each cut where it holds
+    two classes, ``segmentation.regions.split_by_class``: what the map's segments and touch take), the SegFormer
     probabilities alone (H×W×k, through the label map) and the fused result (H×W×k, averaged within masks).
     Computed at the segmenter's inference size and given at ``size`` (the image's width, height): each part
     is upsampled when first asked for (probabilities bilinearly with pixel centres aligned, a blend of
@@ -180,11 +181,12 @@ class Segmenter:
         return self._parts(rgb)
 
     def _parts(self, rgb: np.ndarray, size: tuple[int, int] | None = None) -> SegmentationParts:
-        instances = self.masks(rgb)
+        masks = self.masks(rgb)
         class_probs = self.label_map.apply(self.classes(rgb))
-        regions = class_regions(mask_regions(instances.masks, instances.boxes), class_probs.argmax(axis=2), self.k)
+        top = class_probs.argmax(axis=2)
+        regions = class_regions(mask_regions(masks.masks, masks.boxes), top, self.k)
         probs = average_in_regions(class_probs, regions)
-        return SegmentationParts(instances, class_probs, probs, size)
+        return SegmentationParts(split_by_class(masks, top, self.k), class_probs, probs, size)
 
     def predict(self, rgb: np.ndarray) -> np.ndarray:
         """H×W×k float32 material probabilities, summing to 1 at every pixel, for an H×W×3 uint8 RGB image."""

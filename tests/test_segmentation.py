@@ -196,6 +196,50 @@ def test_a_mask_holding_two_materials_is_split_and_scattered_errors_join_its_mai
     assert (out[top == 1] == 1).all() and (out[:, :8][top[:, :8] != 1] == 0).all()
 
 
+def test_a_mask_over_two_classes_gives_way_to_one_mask_a_class_with_its_own_box() -> None:
+    """The same floor mask with a mat, as instances: the mask is replaced by the floor's part (with the stray
+    pixels) and the mat's, in its place, each with its own box and the mask's score; a one-class mask stays."""
+    from segmentation.fastsam import Instances
+    from segmentation.regions import split_by_class
+
+    top = np.zeros((10, 10), dtype=np.int64)
+    top[6:, :4] = 1  # the mat: 16 px of the floor mask's 80
+    top[0, 0] = top[0, 5] = 2  # stray pixels
+    floor = np.zeros((10, 10), dtype=bool)
+    floor[:, :8] = True
+    other = np.zeros((10, 10), dtype=bool)
+    other[2:4, 8:] = True
+    inst = Instances(np.array([[0, 0, 8, 10], [8, 2, 10, 4]], np.float32), np.array([0.9, 0.8], np.float32),
+                     np.stack([floor, other]))
+    out = split_by_class(inst, top, k=3)
+    assert len(out) == 3
+    np.testing.assert_array_equal(out.masks[0], floor & (top != 1))
+    np.testing.assert_array_equal(out.masks[1], floor & (top == 1))
+    np.testing.assert_array_equal(out.masks[2], other)
+    np.testing.assert_array_equal(out.boxes, [[0, 0, 8, 10], [0, 6, 4, 10], [8, 2, 10, 4]])
+    np.testing.assert_allclose(out.scores, [0.9, 0.9, 0.8])
+    assert split_by_class(Instances(inst.boxes[1:], inst.scores[1:], inst.masks[1:]), top, k=3).masks.shape[0] == 1
+
+
+def test_the_segmenters_instances_are_cut_by_class_and_its_probabilities_are_not() -> None:
+    """Through the Segmenter, on a frame of the board scene whose masks take in more than one class: its
+    instances are the masks cut by class, while the mask averaging is that of the masks as they came."""
+    from scenes import make_scene
+    from segmentation.regions import split_by_class
+
+    seg = Segmenter.from_default()
+    rgb = make_scene("board", frames=1, width=160, height=120).frames[0].color
+    parts = seg.predict_parts(rgb)
+    raw = seg.masks(rgb)
+    top = parts.class_probs.argmax(axis=2)
+    cut = split_by_class(raw, top, seg.k)
+    assert len(parts.instances) == len(cut) > len(raw)
+    for a, b in zip(parts.instances.masks, cut.masks):
+        np.testing.assert_array_equal(a, b)
+    regions = class_regions(mask_regions(raw.masks, raw.boxes), top, seg.k)
+    np.testing.assert_allclose(parts.probs, average_in_regions(parts.class_probs, regions))
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Errors
 
