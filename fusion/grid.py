@@ -1,10 +1,11 @@
 """``SemanticMap``: a TSDF on Open3D's ``VoxelBlockGrid`` whose voxels also carry class and friction beliefs.
 
 Seed paper section III-A: a KinectFusion-style signed distance field that also stores semantics. Grid
-attributes per voxel: ``tsdf`` and ``weight`` (Open3D's, tsdf in units of ``sdf_trunc``), ``color`` (RGB 0..255
-times ``fusion.layout.COLOR_UNIT``), ``beta`` (k, the Dirichlet of eq. 4-5), ``segment`` (id, confidence; ``fusion.segments``)
-and, with the dense layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each, the Normal-Gamma of every class; see
-``fusion.ng_store``). Float32, except ``weight`` and ``color`` (``STORED_DTYPES``).
+attributes per voxel: ``tsdf`` and ``weight`` (Open3D's, tsdf in units of ``sdf_trunc``), ``color`` (RGB
+0..255 times ``fusion.layout.COLOR_UNIT``), ``beta`` (k, the Dirichlet of eq. 4-5), ``segment`` (id,
+confidence; ``fusion.segments``) and, with the dense layout, ``a``, ``kappa``, ``b``, ``gamma`` (k each, the
+Normal-Gamma of every class; see ``fusion.ng_store``). Float32, except ``weight`` and ``color``
+(``fusion.layout.STORED_DTYPES``).
 
 A voxel's integer coordinates ``v`` put it at ``v * voxel_size`` in the world (Open3D's convention); block
 ``floor(v / res)`` holds it at local index ``x + res * y + res^2 * z``. A stored ``beta`` is either all zeros

@@ -10,9 +10,9 @@ load):
   those rows. Most allocated voxels are empty and most hold no class evidence, so this is a fraction of
   the grid's size. Rows are in the grid's own dtypes (float32; ``weight`` and ``color`` uint16, colour in
   the grid's units, ``fusion.layout``) except, unless saved ``exact``, ``tsdf`` as float16 (a TSDF step
-  of at most 2^-11 of the truncation distance, 0.02 mm at 1 cm voxels). Members that compress well (masks, ``beta``, ``segment``, the tables) are deflated
-  (level 1); float16 rows, which do not, are stored. Checkpoints are saved ``exact`` (a resumed run gives
-  the same map bit for bit); ``map.npz`` compact;
+  of at most 2^-11 of the truncation distance, 0.02 mm at 1 cm voxels). Members that compress well (masks,
+  ``beta``, ``segment``, colour, the tables) are deflated (level 1); float16 rows, which do not, are stored.
+  Checkpoints are saved ``exact`` (a resumed run gives the same map bit for bit); ``map.npz`` compact;
 - with the sparse layout, its table: ``ng_keys`` (m, 3) int32 and ``ng_a``, ``ng_kappa``, ``ng_b``,
   ``ng_gamma`` (m, k) float32;
 - the segment table and the drag records (``SEGMENT_ARRAYS``; the voxels' ids are the ``segment`` attribute);

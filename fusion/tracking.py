@@ -170,8 +170,8 @@ def view_mesh(smap, blocks: o3c.Tensor) -> o3d.t.geometry.TriangleMesh:
     keys = keys[found]
     src = src[found].cpu().numpy().astype(np.int64)
     names = ("tsdf", "weight", "color")
-    sub = o3d.t.geometry.VoxelBlockGrid(names, tuple(o3c_dtype(n) for n in names), (1, 1, 3), s.voxel_size, s.block_resolution,
-                                        max(16, 2 * len(src)), smap.device)
+    sub = o3d.t.geometry.VoxelBlockGrid(names, tuple(o3c_dtype(n) for n in names), (1, 1, 3), s.voxel_size,
+                                        s.block_resolution, max(16, 2 * len(src)), smap.device)
     dst, _ = sub.hashmap().activate(keys)
     dst = dst.cpu().numpy().astype(np.int64)
     for name in names:
