@@ -1,7 +1,6 @@
 """Save and load a whole ``SemanticMap`` as one compact ``.npz``, without pickle.
 
-Contents (format ``touchmap-map``, version ``FORMAT_VERSION``; version 2 files, uncompressed float32, still
-load):
+Contents (format ``touchmap-map``, version ``FORMAT_VERSION``; versions 2 and 3 still load):
 - ``meta``: UTF-8 JSON bytes (format, version, settings, preset, library, frames integrated);
 - ``block_keys`` (n, 3) int32: the allocated blocks, in key order (so one map always gives one file);
 - per grid attribute NAME (``tsdf``, ``weight``, ``color``, ``beta`` and, with the dense layout, ``a``,
