@@ -68,7 +68,9 @@ def split_by_class(instances: Instances, top: np.ndarray, k: int, share: float =
         counts = np.bincount(t[inside].astype(np.int64), minlength=k)
         kept = np.flatnonzero(counts >= max(share * counts.sum(), 1))
         if len(kept) <= 1:
-            boxes.append(instances.boxes[i]), scores.append(instances.scores[i]), masks.append(instances.masks[i])
+            boxes.append(instances.boxes[i])
+            scores.append(instances.scores[i])
+            masks.append(instances.masks[i])
             continue
         t = np.where(np.isin(t, kept), t, counts.argmax())
         for c in kept[np.argsort(-counts[kept], kind="stable")]:
