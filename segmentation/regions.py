@@ -54,7 +54,7 @@ def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float = M
 
 
 def split_by_class(instances: Instances, top: np.ndarray, k: int, share: float = MIN_CLASS_SHARE) -> Instances:
-    """Each mask cut by the per-pixel top class ``top`` (H×W, < k) as ``class_regions`` cuts a region: a class
+    """Each mask cut by the per-pixel top class ``top`` (H×W, < k) by ``class_regions``: a class
     that holds at least ``share`` of the mask's pixels keeps a mask of its own (its box the part's, its score
     the mask's), the mask's other pixels join its dominant class. A mask over a wooden table top and the
     flooring around it is two objects to the classifier; on the choosing scenes (``random-room:70001-70006``,
@@ -63,18 +63,16 @@ def split_by_class(instances: Instances, top: np.ndarray, k: int, share: float =
     boxes, scores, masks = [], [], []
     h, w = instances.masks.shape[1:] if len(instances) else top.shape
     for i, (rows, cols) in enumerate(box_slices(instances.boxes, h, w)):
-        inside = instances.masks[i, rows, cols]
-        t = top[rows, cols]
-        counts = np.bincount(t[inside].astype(np.int64), minlength=k)
-        kept = np.flatnonzero(counts >= max(share * counts.sum(), 1))
-        if len(kept) <= 1:
+        parts = class_regions(np.where(instances.masks[i, rows, cols], 0, -1).astype(np.int32), top[rows, cols],
+                              k, share)
+        n = int(parts.max(initial=-1)) + 1
+        if n <= 1:
             boxes.append(instances.boxes[i])
             scores.append(instances.scores[i])
             masks.append(instances.masks[i])
             continue
-        t = np.where(np.isin(t, kept), t, counts.argmax())
-        for c in kept[np.argsort(-counts[kept], kind="stable")]:
-            part = inside & (t == c)
+        for j in np.argsort(-np.bincount(parts[parts >= 0], minlength=n), kind="stable"):
+            part = parts == j
             ys, xs = np.nonzero(part)
             full = np.zeros((h, w), dtype=bool)
             full[rows, cols] = part
