@@ -20,7 +20,9 @@ and the path for other devices.
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -43,6 +45,7 @@ COMPILED = kernels is not None
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
+    from inference.library import MaterialLibrary
     from fusion.settings import MapSettings
 
 
@@ -82,6 +85,31 @@ def integrate_frame(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, s
     stride = smap.settings.pixel_stride or auto_stride(d, cam, smap.settings.voxel_size)
     n_pix, n_vox = integrate_semantics(smap, d, sem, cam, T, stride, smap.frames_integrated - 1, blocks, inst)
     return FrameStats(len(blocks.coords), n_pix, n_vox, stride)
+
+
+WARM_UP_SIZE = 24
+"""Side in pixels of the frames ``warm_up`` fuses."""
+
+
+def warm_up(library: "MaterialLibrary") -> None:
+    """Load the compiled semantic update's kernels from numba's cache (0.25-0.35 s in a fresh process, most
+    of it numba's own start) by fusing a small frame of labels and one of probabilities, both with instances,
+    into a throwaway map of ``library``'s classes; ``fusion.pipeline.map_sequence`` runs it in a thread while
+    it sizes the map and reads the first frame. Without the compiled update it does nothing."""
+    if not COMPILED:
+        return
+    from fusion.grid import SemanticMap
+
+    n = WARM_UP_SIZE
+    smap = SemanticMap(library, block_count=64)
+    K = np.array([[n, 0, n / 2], [0, n, n / 2], [0, 0, 1]], dtype=np.float64)
+    depth = np.full((n, n), 1.0, dtype=np.float32)
+    color = np.zeros((n, n, 3), dtype=np.uint8)
+    instances = np.ones((n, n), dtype=np.int32)
+    labels = np.zeros((n, n), dtype=np.uint8)
+    probs = np.full((n, n, library.k), 1.0 / library.k, dtype=np.float32)
+    for semantics in (labels, probs):
+        smap.integrate(depth, color, semantics, K, np.eye(4), instances=instances)
 
 
 class FrameBlocks(NamedTuple):
@@ -234,19 +262,52 @@ def semantic_update_compiled(smap: "SemanticMap", flat: np.ndarray, blocks: Fram
     block_slot[np.sort(blocks.buffer)] = np.arange(len(blocks.buffer))  # numbered in memory order
     cap = smap.preset.concentration_cap
     inst = np.zeros(0, dtype=np.int64) if instances is None else instances.astype(np.int64, copy=False)
-    args = (inst, block_slot, r3, smap.initial_beta,
-            np.float32(smap.preset.frame_weight), kernels.NO_CAP if cap is None else np.float32(cap),
-            np.float32(BETA_FLOOR))
     if sem.labels is not None:
-        vrows, vinst = kernels.update_labels(beta, flat, np.take(sem.labels.reshape(-1), at), *args)
-        n = len(at)
+        labels = np.take(sem.labels.reshape(-1), at)
+        scale, keep, n = None, np.ones(len(at), dtype=bool), len(at)
     else:
         image = np.ascontiguousarray(sem.probs.reshape(-1, smap.k), dtype=np.float32)
-        vrows, vinst, n = kernels.update_probs(beta, flat, image, at, *args)
+        scale, keep, n = kernels.pixel_scales(image, at)
+    bstart, order, buffer_of = kernels.frame_blocks(flat, keep, block_slot, r3)
+    vrows = np.empty(len(order), dtype=np.int64)
+    vinst = np.zeros(len(order) if len(inst) else 0, dtype=np.int64)
+    nvox = np.zeros(len(buffer_of), dtype=np.int64)
+    tail = (smap.initial_beta, np.float32(smap.preset.frame_weight),
+            kernels.NO_CAP if cap is None else np.float32(cap), np.float32(BETA_FLOOR), vrows, vinst, nvox)
+
+    def update(lo: int, hi: int) -> None:
+        if sem.labels is not None:
+            kernels.update_label_blocks(beta, flat, order, bstart, buffer_of, lo, hi, labels, inst, r3, *tail)
+        else:
+            kernels.update_prob_blocks(beta, flat, order, bstart, buffer_of, lo, hi, image, at, scale, inst, r3,
+                                       *tail)
+
+    in_parallel(update, kernels.split_blocks(bstart, SEMANTIC_THREADS))
+    vrows, vinst = kernels.gather_voxels(vrows, vinst, bstart, nvox)
     if instances is not None:
         some = vinst > 0
         fuse_majority(smap, vrows[some], vinst[some], compiled=True)
     return int(n), len(vrows)
+
+
+SEMANTIC_THREADS = max(1, min(4, os.cpu_count() or 1))
+"""Threads the compiled semantic update splits a frame's blocks over: its kernels release the GIL and the
+blocks are disjoint, so the map is the same for any number."""
+_pool: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def in_parallel(update: Callable[[int, int], None], cut: np.ndarray) -> None:
+    """``update(lo, hi)`` for each run of blocks between consecutive ``cut`` points, the first in this thread
+    and the others in a pool of ``SEMANTIC_THREADS - 1`` threads (made again in a forked process)."""
+    global _pool
+    parts = [(int(lo), int(hi)) for lo, hi in zip(cut[:-1], cut[1:]) if hi > lo]
+    if _pool is None or _pool[0] != os.getpid():
+        _pool = (os.getpid(), ThreadPoolExecutor(max(1, SEMANTIC_THREADS - 1), thread_name_prefix="semantic"))
+    others = [_pool[1].submit(update, lo, hi) for lo, hi in parts[1:]]
+    for lo, hi in parts[:1]:
+        update(lo, hi)
+    for f in others:
+        f.result()
 
 
 class Lattice(NamedTuple):

@@ -4,10 +4,14 @@
 (negative: none). The numpy reference then sorts the samples by voxel, averages their evidence per voxel and
 reads, updates and writes each voxel's k beta values in separate passes (``fusion.integrate.
 semantic_update_numpy``, through ``inference.dirichlet.add_class_shares`` / ``add_vision_evidence``). These
-kernels do the same without sorting: the samples are grouped by a counting sort in two levels (by the
-frame's block, ``block_slot`` numbering the frame's blocks in buffer order, then by voxel within the block),
-and each observed voxel's k values are read and written once, in memory order, in place in the grid's own
-memory; the voxel's majority instance (the segments' input) comes from the same grouping. Per voxel v with
+kernels do the same without sorting: ``frame_blocks`` groups the samples by the frame's block (a counting
+sort, ``block_slot`` numbering the frame's blocks in buffer order), and ``update_label_blocks`` /
+``update_prob_blocks`` take a run of blocks each, group its samples by voxel (a counting sort within the
+block) and read and write each observed voxel's k values once, in memory order, in place in the grid's own
+memory; the voxel's majority instance (the segments' input) comes from the same grouping. Blocks hold
+disjoint voxels, so ``fusion.integrate`` runs the runs of blocks in threads (``split_blocks``) and the map
+does not depend on how many. Per voxel v with
+Per voxel v with
 samples S_v (seed paper eq. 4 and the preset's cap, as ``inference.dirichlet.add_vision_evidence`` documents
 it):
 
@@ -18,10 +22,12 @@ it):
 The samples' grid rows come from a dense table of the frame's blocks (``voxel_rows``), and the voxels'
 segments are fused in place as well (``segment_roots``, ``fuse_segment_labels``: the compiled
 ``fusion.segments.fuse_majority`` around the numpy ``Segments.associate``; 46 -> 18 ms a frame on the room's
-frames at pixel stride 1). Sums run in sample order, as the reference's do; the cap's row sum is sequential
-here and BLAS's there, so results agree to float32 rounding (tests compare them on random frames). Compiled
-once and cached on disk (``cache=True``); ``nogil`` lets the pipeline's reader and segmenter threads run
-meanwhile.
+frames at pixel stride 1). On the room's 640x480 frames (up to 304k samples, 215k voxels) the grouping and
+update take 19-20 ms a frame with labels and 26 ms with probabilities, in two threads (22 and 41 ms in one
+pass over the frame's voxels: the threads share the memory the update waits on). Sums run in sample order, as
+the reference's do; the cap's row sum is sequential here and BLAS's there, so results agree to float32
+rounding (tests compare them on random frames). Compiled once and cached on disk (``cache=True``); ``nogil``
+lets the pipeline's reader and segmenter threads run meanwhile.
 """
 from __future__ import annotations
 
@@ -34,11 +40,12 @@ from numba.extending import intrinsic
 NO_CAP = np.float32(np.inf)
 """The cap passed when the preset has none."""
 PREFETCH_AHEAD = 8
-"""How many voxels ahead the update loops ask the CPU for a voxel's k values (both cache lines a row of 15
-float32 spans). The rows are scattered over the frame's blocks, so each waited on memory in turn: on room
-frames (213k voxels) the update of rows in the grid took 44 ms against 21 ms on the same rows packed
-together; touching rows in that pattern, 15.5 ms without prefetching, 11.1 ms fetching each row's first
-line 8 ahead, 7.8 ms fetching both (12 ahead: 8.0 ms)."""
+"""How many voxels (and, summing probabilities, samples) ahead the update loops ask the CPU for a voxel's k
+values (both cache lines a row of 15 float32 spans; a sample's row of the probability image). The rows are
+scattered over the frame's blocks, so each waited on memory in turn: on room frames (213k voxels) the update
+of rows in the grid took 44 ms against 21 ms on the same rows packed together; touching rows in that pattern,
+15.5 ms without prefetching, 11.1 ms fetching each row's first line 8 ahead, 7.8 ms fetching both (12 ahead:
+8.0 ms)."""
 
 
 @intrinsic
@@ -64,27 +71,33 @@ def _prefetch(typingctx, arr, row, col):  # pragma: no cover - compiled
     return sig, codegen
 
 
-@njit(cache=True, nogil=True)
-def _fetch_ahead(beta, vrows, i):  # pragma: no cover - compiled
-    """Prefetch the row of the voxel ``PREFETCH_AHEAD`` after the i-th of ``vrows``."""
-    j = i + PREFETCH_AHEAD
-    if j < vrows.shape[0]:
-        _prefetch(beta, vrows[j], 0)
-        _prefetch(beta, vrows[j], beta.shape[1] - 1)
+@njit(cache=True, nogil=True, inline="always")
+def _fetch_row(arr, row):  # pragma: no cover - compiled
+    """Prefetch both cache lines the k values of ``arr[row]`` span (k float32: 60 bytes at k = 15)."""
+    _prefetch(arr, row, 0)
+    _prefetch(arr, row, arr.shape[1] - 1)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _local(r, r3, mask):  # pragma: no cover - compiled
+    """The voxel of grid row ``r`` within its block: a mask where r3 is a power of two (``mask`` = r3 - 1;
+    an integer division costs tens of cycles), else the remainder (``mask`` = -1)."""
+    return r & mask if mask >= 0 else r % r3
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pixel(s, period):  # pragma: no cover - compiled
+    """The pixel of sample ``s`` (j-major over the band: s % period), without a division in a band of one."""
+    return s if s < period else s % period
 
 
 @njit(cache=True, nogil=True)
-def _group(rows, keep, block_slot, r3):  # pragma: no cover - compiled
-    """Group the samples by voxel without sorting. Sample s (j-major over the band) is of pixel
-    s % len(keep); samples with a negative row or ``keep`` false at their pixel are left out. Returns (the
-    voxels' grid rows, in memory order when ``block_slot`` numbers the frame's blocks in buffer order (-1:
-    not the frame's); start (u + 1,); members: the pixel of each sample, grouped by voxel, each voxel's in
-    sample order).
-
-    A counting sort in two levels, by block and then by voxel within the block, so every table it counts
-    in stays in cache, and the update then reads and writes the grid in memory order. One shift per sample
-    (one integer division where r3 is not a power of two; the rest are table look-ups: divisions cost tens
-    of cycles)."""
+def frame_blocks(rows, keep, block_slot, r3):  # pragma: no cover - compiled
+    """The frame's samples grouped by block, a counting sort: sample s (j-major over the band) is of pixel
+    s % len(keep) and is left out where its row is negative or ``keep`` is false at its pixel. Returns
+    (bstart (m + 1,): block j's samples are order[bstart[j]:bstart[j + 1]], in sample order; order; the
+    buffer index of each block j), the blocks numbered by ``block_slot`` (buffer index -> j in buffer order,
+    -1: not the frame's)."""
     n = rows.shape[0]
     period = keep.shape[0]
     shift = 0
@@ -94,89 +107,261 @@ def _group(rows, keep, block_slot, r3):  # pragma: no cover - compiled
     m = 0
     for b in range(block_slot.shape[0]):
         m = max(m, block_slot[b] + 1)
-    block = np.empty(n, dtype=np.int32)
-    local = np.empty(n, dtype=np.int32)
-    pixel = np.empty(n, dtype=np.int32)
+    slot = np.empty(n, dtype=np.int32)
     bstart = np.zeros(m + 1, dtype=np.int64)
     p = 0
     for s in range(n):
         r = rows[s]
-        pixel[s] = p
-        ok = r >= 0 and keep[p]
+        j = -1
+        if r >= 0 and keep[p]:
+            j = block_slot[r >> shift if pow2 else r // r3]
+            bstart[j + 1] += 1
+        slot[s] = j
         p += 1
         if p == period:
             p = 0
-        if not ok:
-            block[s] = -1
-            continue
-        q = r >> shift if pow2 else r // r3
-        j = block_slot[q]
-        block[s] = j
-        local[s] = r - q * r3
-        bstart[j + 1] += 1
     for j in range(m):
         bstart[j + 1] += bstart[j]
-    total = bstart[m]
-    by_local = np.empty(total, dtype=np.int32)  # the samples' voxel in the block and pixel, by block
-    by_pixel = np.empty(total, dtype=np.int32)
+    order = np.empty(bstart[m], dtype=np.int32)
     fill = bstart[:m].copy()
     for s in range(n):
-        j = block[s]
+        j = slot[s]
         if j >= 0:
-            by_local[fill[j]] = local[s]
-            by_pixel[fill[j]] = pixel[s]
+            order[fill[j]] = s
             fill[j] += 1
     buffer_of = np.empty(m, dtype=np.int64)
     for b in range(block_slot.shape[0]):
         if block_slot[b] >= 0:
             buffer_of[block_slot[b]] = b
-    vrows = np.empty(total, dtype=np.int64)
-    start = np.empty(total + 1, dtype=np.int64)
-    members = np.empty(total, dtype=np.int32)
-    count = np.zeros(r3, dtype=np.int64)
-    u = 0
-    for j in range(m):
-        a, b = bstart[j], bstart[j + 1]
-        if a == b:
-            continue
-        for t in range(a, b):
-            count[by_local[t]] += 1
-        at = a
-        for v in range(r3):  # voxels of the block in memory order; count becomes each one's fill position
-            c = count[v]
-            if c:
-                start[u] = at
-                vrows[u] = buffer_of[j] * r3 + v
-                count[v] = at
-                at += c
-                u += 1
-        for t in range(a, b):
-            v = by_local[t]
-            members[count[v]] = by_pixel[t]
-            count[v] += 1
-        for t in range(a, b):
-            count[by_local[t]] = 0
-    start[u] = total
-    return vrows[:u], start[:u + 1], members
+    return bstart, order, buffer_of
 
 
 @njit(cache=True, nogil=True)
-def _update(beta, acc, row, initial, cap, floor):  # pragma: no cover - compiled
+def split_blocks(bstart, parts):  # pragma: no cover - compiled
+    """(parts + 1,) block boundaries cutting the frame's blocks into ``parts`` runs of about as many samples."""
+    m = bstart.shape[0] - 1
+    cut = np.empty(parts + 1, dtype=np.int64)
+    cut[0] = 0
+    j = 0
+    for c in range(1, parts):
+        goal = bstart[m] * c // parts
+        while j < m and bstart[j] < goal:
+            j += 1
+        cut[c] = j
+    cut[parts] = m
+    return cut
+
+
+@njit(cache=True, nogil=True)
+def _group_blocks(rows, order, bstart, buffer_of, lo, hi, r3, vrows, vbeg, members, nvox):  # pragma: no cover
+    """Group the samples of blocks lo..hi-1 by voxel, a counting sort within each block (its table of r3
+    counts stays in cache): block j's i-th voxel in memory order gets grid row vrows[bstart[j] + i] and the
+    samples members[vbeg[bstart[j] + i]:vbeg[bstart[j] + i + 1]] (in sample order); nvox[j] voxels."""
+    mask = r3 - 1 if r3 & (r3 - 1) == 0 else -1
+    count = np.zeros(r3, dtype=np.int64)
+    for j in range(lo, hi):
+        a, b = bstart[j], bstart[j + 1]
+        for t in range(a, b):
+            count[_local(rows[order[t]], r3, mask)] += 1
+        base = buffer_of[j] * r3
+        at, nv = a, 0
+        for v in range(r3 if b > a else 0):  # the block's voxels in memory order; count becomes fill positions
+            c = count[v]
+            if c:
+                vrows[a + nv] = base + v
+                vbeg[a + nv] = at
+                count[v] = at
+                at += c
+                nv += 1
+        vbeg[a + nv] = b
+        for t in range(a, b):
+            s = order[t]
+            v = _local(rows[s], r3, mask)
+            members[count[v]] = s
+            count[v] += 1
+        for i in range(nv):
+            count[vrows[a + i] - base] = 0
+        nvox[j] = nv
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _update_row(beta, row, acc, initial, cap, floor):  # pragma: no cover - compiled
     """One voxel: beta[row] <- floor(cap((beta[row] or initial) + acc)), ``acc`` the frame's evidence times
-    its weight; reads and writes its k values once."""
+    its weight (overwritten); reads and writes its k values once."""
     k = beta.shape[1]
-    b = beta[row]
-    src = initial if not b[0] > 0 else b
+    fresh = not beta[row, 0] > 0
     total = np.float32(0.0)
     for c in range(k):
-        acc[c] += src[c]
-        total += acc[c]
+        x = acc[c] + (initial[c] if fresh else beta[row, c])
+        acc[c] = x
+        total += x
     scale = np.float32(1.0)
     if total > cap:
         scale = cap / total
     for c in range(k):
         x = acc[c] * scale
-        b[c] = x if x > floor else floor
+        beta[row, c] = x if x > floor else floor
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _majority(members, a, b, instance, period):  # pragma: no cover - compiled
+    """The instance id (> 0) most of the samples members[a:b] carry at their pixels (ties: the smallest id);
+    0 if none."""
+    best, best_n = 0, 0
+    for j in range(a, b):
+        x = instance[_pixel(members[j], period)]
+        if x <= 0 or x == best:
+            continue
+        cnt = 0
+        for q in range(j, b):  # an id's earlier samples were counted when it was first met
+            cnt += instance[_pixel(members[q], period)] == x
+        if cnt > best_n or (cnt == best_n and x < best):
+            best, best_n = x, cnt
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _ahead(j, i, hi, nvox):  # pragma: no cover - compiled
+    """The voxel after block j's i-th among the blocks up to hi (j = hi: none)."""
+    i += 1
+    while j < hi and i >= nvox[j]:
+        j += 1
+        i = 0
+    return j, i
+
+
+@njit(cache=True, nogil=True)
+def update_label_blocks(beta, rows, order, bstart, buffer_of, lo, hi, labels, instance, r3, initial, weight, cap,
+                        floor, vrows, vinst, nvox):  # pragma: no cover - compiled
+    """Eq. (4) with the cap for the voxels of blocks lo..hi-1 (``frame_blocks``' numbering) from label samples:
+    sample s has grid row ``rows[s]`` and label ``labels[s % len(labels)]`` (< k); each voxel gets the share
+    of each label among its samples as evidence. Block j's voxels go to vrows[bstart[j]:][:nvox[j]] and, where
+    ``instance`` (per pixel like ``labels``) has rows, the instance most of their samples carry (0: none) to
+    vinst at the same places. Blocks are disjoint, so runs over disjoint ranges may go in parallel."""
+    k = beta.shape[1]
+    period = labels.shape[0]
+    members = np.empty(bstart[hi] - bstart[lo], dtype=np.int32)
+    vbeg = np.empty(bstart[hi] - bstart[lo] + 1, dtype=np.int64)
+    off = bstart[lo]
+    _group_blocks(rows, order[off:], bstart[lo:hi + 1] - off, buffer_of[lo:hi], 0, hi - lo, r3,
+                  vrows[off:], vbeg, members, nvox[lo:hi])
+    acc = np.empty(k, dtype=np.float32)
+    with_inst = instance.shape[0] > 0
+    ja, ia = lo, -1
+    for _ in range(PREFETCH_AHEAD + 1):
+        ja, ia = _ahead(ja, ia, hi, nvox)
+    for j in range(lo, hi):
+        a = bstart[j]
+        for i in range(nvox[j]):
+            if ja < hi:
+                _fetch_row(beta, vrows[bstart[ja] + ia])
+                ja, ia = _ahead(ja, ia, hi, nvox)
+            s0, s1 = vbeg[a - off + i], vbeg[a - off + i + 1]
+            for c in range(k):
+                acc[c] = 0
+            share = weight / np.float32(s1 - s0)  # each sample's part of the frame's weight
+            for t in range(s0, s1):
+                acc[labels[_pixel(members[t], period)]] += share
+            _update_row(beta, vrows[a + i], acc, initial, cap, floor)
+            if with_inst:
+                vinst[a + i] = _majority(members, s0, s1, instance, period)
+
+
+@njit(cache=True, nogil=True)
+def pixel_scales(probs, pixel_of):  # pragma: no cover - compiled
+    """Per sampled pixel (rows ``pixel_of`` of ``probs`` (pixels, k)): the divisor that normalises its row (1
+    where it sums to 1 within 1e-6, as a softmax does), whether it gives evidence (sum > 0), and how many do."""
+    k = probs.shape[1]
+    n = pixel_of.shape[0]
+    scale = np.empty(n, dtype=np.float32)
+    keep = np.empty(n, dtype=np.bool_)
+    used = 0
+    for p in range(n):
+        t = np.float32(0.0)
+        for c in range(k):
+            t += probs[pixel_of[p], c]
+        keep[p] = t > 0
+        scale[p] = np.float32(1.0) if abs(t - 1) <= 1e-6 else t
+        used += keep[p]
+    return scale, keep, used
+
+
+@njit(cache=True, nogil=True)
+def update_prob_blocks(beta, rows, order, bstart, buffer_of, lo, hi, probs, pixel_of, scale, instance, r3,
+                       initial, weight, cap, floor, vrows, vinst, nvox):  # pragma: no cover - compiled
+    """``update_label_blocks`` for probability samples: sample s reads row ``pixel_of[s % len(pixel_of)]`` of
+    ``probs`` (pixels, k) divided by ``scale`` at its pixel (``pixel_scales``); each voxel gets the mean of its
+    samples' rows. A block's samples are summed per voxel in sample order, so the image is read in pixel
+    order (grouped by voxel, each sample's row was a cache miss: 304k samples, 25 ms of a room frame)."""
+    k = beta.shape[1]
+    period = pixel_of.shape[0]
+    members = np.empty(bstart[hi] - bstart[lo], dtype=np.int32)
+    vbeg = np.empty(bstart[hi] - bstart[lo] + 1, dtype=np.int64)
+    off = bstart[lo]
+    _group_blocks(rows, order[off:], bstart[lo:hi + 1] - off, buffer_of[lo:hi], 0, hi - lo, r3,
+                  vrows[off:], vbeg, members, nvox[lo:hi])
+    mask = r3 - 1 if r3 & (r3 - 1) == 0 else -1
+    big = 0
+    for j in range(lo, hi):
+        big = max(big, nvox[j])
+    block_acc = np.empty((big, k), dtype=np.float32)
+    index = np.empty(r3, dtype=np.int32)  # voxel of the block -> its place among the block's voxels
+    acc = np.empty(k, dtype=np.float32)
+    with_inst = instance.shape[0] > 0
+    ja, ia = lo, -1
+    for _ in range(PREFETCH_AHEAD + 1):
+        ja, ia = _ahead(ja, ia, hi, nvox)
+    for j in range(lo, hi):
+        a, b = bstart[j], bstart[j + 1]
+        nv = nvox[j]
+        base = buffer_of[j] * r3
+        for i in range(nv):
+            index[vrows[a + i] - base] = i
+            for c in range(k):
+                block_acc[i, c] = 0
+        for t in range(a, b):
+            if t + PREFETCH_AHEAD < b:
+                _prefetch(probs, pixel_of[_pixel(order[t + PREFETCH_AHEAD], period)], 0)
+            s = order[t]
+            p = _pixel(s, period)
+            i = index[_local(rows[s], r3, mask)]
+            src, d = pixel_of[p], scale[p]
+            if d == 1:
+                for c in range(k):
+                    block_acc[i, c] += probs[src, c]
+            else:
+                for c in range(k):
+                    block_acc[i, c] += probs[src, c] / d
+        for i in range(nv):
+            if ja < hi:
+                _fetch_row(beta, vrows[bstart[ja] + ia])
+                ja, ia = _ahead(ja, ia, hi, nvox)
+            s0, s1 = vbeg[a - off + i], vbeg[a - off + i + 1]
+            share = weight / np.float32(s1 - s0)
+            for c in range(k):
+                acc[c] = block_acc[i, c] * share
+            _update_row(beta, vrows[a + i], acc, initial, cap, floor)
+            if with_inst:
+                vinst[a + i] = _majority(members, s0, s1, instance, period)
+
+
+@njit(cache=True, nogil=True)
+def gather_voxels(vrows, vinst, bstart, nvox):  # pragma: no cover - compiled
+    """The updated voxels' grid rows (in memory order) and instance ids (empty if ``vinst`` is), packed from
+    each block's place (``update_label_blocks``)."""
+    u = 0
+    for j in range(nvox.shape[0]):
+        u += nvox[j]
+    rows = np.empty(u, dtype=np.int64)
+    inst = np.zeros(u if vinst.shape[0] else 0, dtype=np.int64)
+    at = 0
+    for j in range(nvox.shape[0]):
+        for i in range(nvox[j]):
+            rows[at] = vrows[bstart[j] + i]
+            if vinst.shape[0]:
+                inst[at] = vinst[bstart[j] + i]
+            at += 1
+    return rows, inst
 
 
 @njit(cache=True, nogil=True)
@@ -185,90 +370,6 @@ def _root(parent, s):  # pragma: no cover - compiled
     while parent[s] != s:
         s = parent[s]
     return s
-
-
-@njit(cache=True, nogil=True)
-def _majority(members, a, b, instance):  # pragma: no cover - compiled
-    """The instance id (> 0) most of the pixels members[a:b] carry (ties: the smallest id); 0 if none."""
-    best, best_n = 0, 0
-    for j in range(a, b):
-        x = instance[members[j]]
-        if x <= 0:
-            continue
-        cnt = 0
-        for q in range(a, b):
-            cnt += instance[members[q]] == x
-        if cnt > best_n or (cnt == best_n and x < best):
-            best, best_n = x, cnt
-    return best
-
-
-@njit(cache=True, nogil=True)
-def update_labels(beta, rows, labels, instance, block_slot, r3, initial, weight, cap,
-                  floor):  # pragma: no cover - compiled
-    """Label samples: sample s has grid row ``rows[s]`` (negative: none) and label ``labels[s % len(labels)]``
-    (< k); each voxel gets the share of each label among its samples as evidence. ``instance`` (per pixel
-    like ``labels``, or empty) gives each voxel the instance most of its samples carry. Returns (the voxels'
-    grid rows, their instance ids: 0 = none)."""
-    k = beta.shape[1]
-    keep = np.ones(labels.shape[0], dtype=np.bool_)
-    vrows, start, members = _group(rows, keep, block_slot, r3)
-    u = vrows.shape[0]
-    acc = np.empty(k, dtype=np.float32)
-    inst = np.zeros(u if instance.shape[0] else 0, dtype=np.int64)
-    for i in range(u):
-        _fetch_ahead(beta, vrows, i)
-        a, b = start[i], start[i + 1]
-        acc[:] = 0
-        share = weight / np.float32(b - a)  # each sample's part of the frame's weight
-        for j in range(a, b):
-            acc[labels[members[j]]] += share
-        _update(beta, acc, vrows[i], initial, cap, floor)
-        if instance.shape[0]:
-            inst[i] = _majority(members, a, b, instance)
-    return vrows, inst
-
-
-@njit(cache=True, nogil=True)
-def update_probs(beta, rows, probs, pixel_of, instance, block_slot, r3, initial, weight, cap,
-                 floor):  # pragma: no cover - compiled
-    """Probability samples: sample s reads row ``pixel_of[s % len(pixel_of)]`` of ``probs`` (pixels, k); a
-    row summing to 0 gives no evidence, one not summing to 1 (within 1e-6) is normalised. Each voxel gets the
-    mean of its samples' rows. Returns (the voxels' grid rows, their instance ids as in ``update_labels``,
-    pixels with evidence)."""
-    k = beta.shape[1]
-    n_pixels = pixel_of.shape[0]
-    norm = np.empty(n_pixels, dtype=np.float32)
-    keep = np.empty(n_pixels, dtype=np.bool_)
-    used = 0
-    for p in range(n_pixels):
-        t = np.float32(0.0)
-        for c in range(k):
-            t += probs[pixel_of[p], c]
-        keep[p] = t > 0
-        norm[p] = np.float32(1.0) if abs(t - 1) <= 1e-6 else t
-        used += keep[p]
-    vrows, start, members = _group(rows, keep, block_slot, r3)
-    u = vrows.shape[0]
-    acc = np.empty(k, dtype=np.float32)
-    inst = np.zeros(u if instance.shape[0] else 0, dtype=np.int64)
-    for i in range(u):
-        _fetch_ahead(beta, vrows, i)
-        a, b = start[i], start[i + 1]
-        acc[:] = 0
-        for j in range(a, b):
-            p = members[j]
-            src = pixel_of[p]
-            t = norm[p]
-            for c in range(k):
-                acc[c] += probs[src, c] / t
-        share = weight / np.float32(b - a)
-        for c in range(k):
-            acc[c] *= share
-        _update(beta, acc, vrows[i], initial, cap, floor)
-        if instance.shape[0]:
-            inst[i] = _majority(members, a, b, instance)
-    return vrows, inst, used
 
 
 @njit(cache=True, nogil=True)
