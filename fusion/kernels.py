@@ -465,10 +465,14 @@ def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, paren
             w = t[c] / wsum
             if w == 0.0:
                 continue
+            f = w / total[c]  # one division a corner, not one a class (they were a third of the query's time)
             row = rows[c]
-            for j in range(k):
-                b = beta[row, j] if has[c] else initial[j]
-                probs[i, j] += w * (b / total[c])
+            if has[c]:
+                for j in range(k):
+                    probs[i, j] += f * beta[row, j]
+            else:
+                for j in range(k):
+                    probs[i, j] += f * initial[j]
     return probs, observed, nearest
 
 
