@@ -221,13 +221,26 @@ def _majority(members, a, b, instance, period):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _ahead(j, i, hi, nvox):  # pragma: no cover - compiled
-    """The voxel after block j's i-th among the blocks up to hi (j = hi: none)."""
-    i += 1
-    while j < hi and i >= nvox[j]:
-        j += 1
-        i = 0
+def _ahead(j, i, hi, nvox, steps=1):  # pragma: no cover - compiled
+    """The voxel ``steps`` after block j's i-th among the blocks up to hi (j = hi: none)."""
+    for _ in range(steps):
+        i += 1
+        while j < hi and i >= nvox[j]:
+            j += 1
+            i = 0
     return j, i
+
+
+@njit(cache=True, nogil=True)
+def _group_run(rows, order, bstart, buffer_of, lo, hi, r3, vrows, nvox):  # pragma: no cover - compiled
+    """``_group_blocks`` for the run of blocks lo..hi-1 alone: returns (members, vbeg, off), vbeg and members
+    local to the run (its samples start at off = bstart[lo]); vrows and nvox filled at the blocks' places."""
+    off = bstart[lo]
+    members = np.empty(bstart[hi] - off, dtype=np.int32)
+    vbeg = np.empty(bstart[hi] - off + 1, dtype=np.int64)
+    _group_blocks(rows, order[off:], bstart[lo:hi + 1] - off, buffer_of[lo:hi], 0, hi - lo, r3,
+                  vrows[off:], vbeg, members, nvox[lo:hi])
+    return members, vbeg, off
 
 
 @njit(cache=True, nogil=True)
@@ -240,16 +253,10 @@ def update_label_blocks(beta, rows, order, bstart, buffer_of, lo, hi, labels, in
     vinst at the same places. Blocks are disjoint, so runs over disjoint ranges may go in parallel."""
     k = beta.shape[1]
     period = labels.shape[0]
-    members = np.empty(bstart[hi] - bstart[lo], dtype=np.int32)
-    vbeg = np.empty(bstart[hi] - bstart[lo] + 1, dtype=np.int64)
-    off = bstart[lo]
-    _group_blocks(rows, order[off:], bstart[lo:hi + 1] - off, buffer_of[lo:hi], 0, hi - lo, r3,
-                  vrows[off:], vbeg, members, nvox[lo:hi])
+    members, vbeg, off = _group_run(rows, order, bstart, buffer_of, lo, hi, r3, vrows, nvox)
     acc = np.empty(k, dtype=np.float32)
     with_inst = instance.shape[0] > 0
-    ja, ia = lo, -1
-    for _ in range(PREFETCH_AHEAD + 1):
-        ja, ia = _ahead(ja, ia, hi, nvox)
+    ja, ia = _ahead(lo, -1, hi, nvox, PREFETCH_AHEAD + 1)  # the voxel whose row is fetched next
     for j in range(lo, hi):
         a = bstart[j]
         for i in range(nvox[j]):
@@ -295,11 +302,7 @@ def update_prob_blocks(beta, rows, order, bstart, buffer_of, lo, hi, probs, pixe
     order (grouped by voxel, each sample's row was a cache miss: 304k samples, 25 ms of a room frame)."""
     k = beta.shape[1]
     period = pixel_of.shape[0]
-    members = np.empty(bstart[hi] - bstart[lo], dtype=np.int32)
-    vbeg = np.empty(bstart[hi] - bstart[lo] + 1, dtype=np.int64)
-    off = bstart[lo]
-    _group_blocks(rows, order[off:], bstart[lo:hi + 1] - off, buffer_of[lo:hi], 0, hi - lo, r3,
-                  vrows[off:], vbeg, members, nvox[lo:hi])
+    members, vbeg, off = _group_run(rows, order, bstart, buffer_of, lo, hi, r3, vrows, nvox)
     mask = r3 - 1 if r3 & (r3 - 1) == 0 else -1
     big = 0
     for j in range(lo, hi):
@@ -308,9 +311,7 @@ def update_prob_blocks(beta, rows, order, bstart, buffer_of, lo, hi, probs, pixe
     index = np.empty(r3, dtype=np.int32)  # voxel of the block -> its place among the block's voxels
     acc = np.empty(k, dtype=np.float32)
     with_inst = instance.shape[0] > 0
-    ja, ia = lo, -1
-    for _ in range(PREFETCH_AHEAD + 1):
-        ja, ia = _ahead(ja, ia, hi, nvox)
+    ja, ia = _ahead(lo, -1, hi, nvox, PREFETCH_AHEAD + 1)  # the voxel whose row is fetched next
     for j in range(lo, hi):
         a, b = bstart[j], bstart[j + 1]
         nv = nvox[j]
