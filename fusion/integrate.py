@@ -45,7 +45,6 @@ COMPILED = kernels is not None
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
-    from inference.library import MaterialLibrary
     from fusion.settings import MapSettings
 
 
@@ -85,31 +84,6 @@ def integrate_frame(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray, s
     stride = smap.settings.pixel_stride or auto_stride(d, cam, smap.settings.voxel_size)
     n_pix, n_vox = integrate_semantics(smap, d, sem, cam, T, stride, smap.frames_integrated - 1, blocks, inst)
     return FrameStats(len(blocks.coords), n_pix, n_vox, stride)
-
-
-WARM_UP_SIZE = 24
-"""Side in pixels of the frames ``warm_up`` fuses."""
-
-
-def warm_up(library: "MaterialLibrary") -> None:
-    """Load the compiled semantic update's kernels from numba's cache (0.25-0.35 s in a fresh process, most
-    of it numba's own start) by fusing a small frame of labels and one of probabilities, both with instances,
-    into a throwaway map of ``library``'s classes; ``fusion.pipeline.map_sequence`` runs it in a thread while
-    it sizes the map and reads the first frame. Without the compiled update it does nothing."""
-    if not COMPILED:
-        return
-    from fusion.grid import SemanticMap
-
-    n = WARM_UP_SIZE
-    smap = SemanticMap(library, block_count=64)
-    K = np.array([[n, 0, n / 2], [0, n, n / 2], [0, 0, 1]], dtype=np.float64)
-    depth = np.full((n, n), 1.0, dtype=np.float32)
-    color = np.zeros((n, n, 3), dtype=np.uint8)
-    instances = np.ones((n, n), dtype=np.int32)
-    labels = np.zeros((n, n), dtype=np.uint8)
-    probs = np.full((n, n, library.k), 1.0 / library.k, dtype=np.float32)
-    for semantics in (labels, probs):
-        smap.integrate(depth, color, semantics, K, np.eye(4), instances=instances)
 
 
 class FrameBlocks(NamedTuple):

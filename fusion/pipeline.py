@@ -28,7 +28,6 @@ from inference.presets import Preset
 from fusion.checkpoint import load_checkpoint, save_checkpoint
 from fusion.evaluation import GroundTruthViews
 from fusion.grid import SemanticMap
-from fusion.integrate import warm_up
 from fusion.probe import ProbeResult, apply_probe
 from fusion.settings import MapSettings
 from fusion.sizing import presize
@@ -190,8 +189,7 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     ``resume`` continues from the checkpoint there. ``tracking`` configures the camera tracker of a
     recording without poses (``fusion.tracking.TrackingSettings``). ``overlap`` reads and segments frame
     i + 1 in a worker thread while frame i is tracked and fused; frames are still applied one by one in
-    order, so the map is the one a sequential run (``overlap=False``) gives; the compiled semantic update's
-    kernels load in another thread meanwhile (``fusion.integrate.warm_up``). ``source`` describes the input
+    order, so the map is the one a sequential run (``overlap=False``) gives. ``source`` describes the input
     for the summary (filled in when ``seq`` is a folder). A run where no frame can be used raises
     ``InputError``.
     """
@@ -204,9 +202,6 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     if len(seq.frames) == 0:
         raise InputError(f"{seq.name or 'the sequence'}: the sequence has no frames")
     library = library or default_library()
-    warming = ThreadPoolExecutor(1, thread_name_prefix="warm-up")  # while the models load and the map is sized
-    warmed = warming.submit(warm_up, library) if segmenter != "none" and device.upper().startswith("CPU") else None
-    warming.shutdown(wait=False)
     name, model = _segmenter(segmenter, library, threads)
     tracked = not has_poses(seq)
     base = MapSettings.with_overrides(settings, overrides)
@@ -248,8 +243,6 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     finally:
         if ahead is not None:
             ahead.shutdown(cancel_futures=True)
-    if warmed is not None:
-        warmed.result()
     if not run.used:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
         hint = "".join(f"; {w}" for w in run.warnings if w.startswith(DEPTH_WARNING))

@@ -75,45 +75,6 @@ def test_the_compiled_update_does_not_depend_on_how_many_threads_share_a_frame(m
         np.testing.assert_array_equal(maps[0][name], maps[1][name])
 
 
-WARM_UP_CHECK = """
-import numpy as np
-from fusion import SemanticMap, integrate, kernels
-from inference.library import default_library
-from scenes import make_scene
-
-def loaded():
-    return {name: tuple(getattr(kernels, name).signatures) for name in dir(kernels)
-            if hasattr(getattr(kernels, name), "signatures")}
-
-lib = default_library()
-integrate.warm_up(lib)
-before = loaded()
-seq = make_scene("cone", frames=2, width=160, height=120)
-frame = seq.frames[0]
-m = SemanticMap(lib)
-rng = np.random.default_rng(0)
-probs = rng.random((120, 160, lib.k)).astype(np.float32)
-probs /= probs.sum(axis=2, keepdims=True)
-for semantics in (frame.labels, probs):
-    m.integrate(frame.depth, frame.color, semantics, seq.intrinsics, frame.pose, instances=frame.instances)
-new = {n: s for n, s in loaded().items() if s != before.get(n, ())}
-assert before["update_label_blocks"] and not new, new
-"""
-
-
-def test_warm_up_loads_every_kernel_a_frame_of_a_recording_then_uses():
-    """In a fresh process (numba's kernels load once a process), ``warm_up``'s small frames load the very
-    specialisations that frames of a recording use, labels and probabilities with instances: integrating
-    them then loads nothing more."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    proc = subprocess.run([sys.executable, "-c", WARM_UP_CHECK], cwd=root, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-
-
 # -- the point query (fusion.kernels.point_beliefs against fusion.query's numpy reference) -----------------
 
 @pytest.fixture(scope="module")
