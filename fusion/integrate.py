@@ -275,9 +275,9 @@ def in_parallel(update: Callable[[int, int], None], cut: np.ndarray) -> None:
     and the others in a pool of ``SEMANTIC_THREADS - 1`` threads (made again in a forked process)."""
     global _pool
     parts = [(int(lo), int(hi)) for lo, hi in zip(cut[:-1], cut[1:]) if hi > lo]
-    if _pool is None or _pool[0] != os.getpid():
+    if len(parts) > 1 and (_pool is None or _pool[0] != os.getpid()):
         _pool = (os.getpid(), ThreadPoolExecutor(max(1, SEMANTIC_THREADS - 1), thread_name_prefix="semantic"))
-    others = [_pool[1].submit(update, lo, hi) for lo, hi in parts[1:]]
+    others = [_pool[1].submit(update, lo, hi) for lo, hi in parts[1:]] if _pool is not None else []
     for lo, hi in parts[:1]:
         update(lo, hi)
     for f in others:

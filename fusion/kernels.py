@@ -10,10 +10,8 @@ sort, ``block_slot`` numbering the frame's blocks in buffer order), and ``update
 block) and read and write each observed voxel's k values once, in memory order, in place in the grid's own
 memory; the voxel's majority instance (the segments' input) comes from the same grouping. Blocks hold
 disjoint voxels, so ``fusion.integrate`` runs the runs of blocks in threads (``split_blocks``) and the map
-does not depend on how many. Per voxel v with
-Per voxel v with
-samples S_v (seed paper eq. 4 and the preset's cap, as ``inference.dirichlet.add_vision_evidence`` documents
-it):
+does not depend on how many. Per voxel v with samples S_v (seed paper eq. 4 and the preset's cap, as
+``inference.dirichlet.add_vision_evidence`` documents it):
 
     e_v = mean over s in S_v of the sample's evidence (one-hot label or normalised probabilities)
     beta_v <- beta_v (initial_beta if v has no evidence yet) + w e_v
