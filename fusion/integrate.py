@@ -272,16 +272,22 @@ _pool: tuple[int, ThreadPoolExecutor] | None = None
 
 def in_parallel(update: Callable[[int, int], None], cut: np.ndarray) -> None:
     """``update(lo, hi)`` for each run of blocks between consecutive ``cut`` points, the first in this thread
-    and the others in a pool of ``SEMANTIC_THREADS - 1`` threads (made again in a forked process)."""
-    global _pool
+    and the others in a pool of ``SEMANTIC_THREADS - 1`` threads."""
     parts = [(int(lo), int(hi)) for lo, hi in zip(cut[:-1], cut[1:]) if hi > lo]
-    if len(parts) > 1 and (_pool is None or _pool[0] != os.getpid()):
-        _pool = (os.getpid(), ThreadPoolExecutor(max(1, SEMANTIC_THREADS - 1), thread_name_prefix="semantic"))
-    others = [_pool[1].submit(update, lo, hi) for lo, hi in parts[1:]] if _pool is not None else []
+    others = [_semantic_pool().submit(update, lo, hi) for lo, hi in parts[1:]]
     for lo, hi in parts[:1]:
         update(lo, hi)
     for f in others:
         f.result()
+
+
+def _semantic_pool() -> ThreadPoolExecutor:
+    """The pool ``in_parallel`` hands runs to, made on first use (and again in a forked process, which has
+    none of its threads)."""
+    global _pool
+    if _pool is None or _pool[0] != os.getpid():
+        _pool = (os.getpid(), ThreadPoolExecutor(max(1, SEMANTIC_THREADS - 1), thread_name_prefix="semantic"))
+    return _pool[1]
 
 
 class Lattice(NamedTuple):

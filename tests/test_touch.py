@@ -352,6 +352,36 @@ def test_the_robots_drags_do_not_depend_on_the_order_open3d_keeps_the_voxels_in(
     np.testing.assert_allclose(contacts(), first)
 
 
+def test_the_robot_places_its_contacts_inside_surfaces_of_a_map():
+    """On the board map every contact the robot asks the probe for lies inside its surface: no surface voxel
+    of another segment or look within the contact radius (checked by brute force over all surface voxels)."""
+    from fusion import robot
+    from fusion.segments import surface_key
+    from inference.dirichlet import class_probabilities
+    from scenes.synthetic.groundtruth import friction_truth
+
+    seq, frames = board()
+    m = SemanticMap(LIB, voxel_size=0.02)
+    for f in frames:
+        m.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose, instances=f.instances)
+    seg, flat, voxels = voxel_segments(m)
+    s = m.settings
+    surface = np.abs(m.read_attribute("tsdf", flat)[:, 0] * s.sdf_trunc) <= s.voxel_size
+    keys = surface_key(seg, class_probabilities(m.read_beta(flat)[0].astype(np.float64)).argmax(axis=1))
+    asked = []
+    probe = m.probe_point
+    m.probe_point = lambda point, friction: asked.append(np.asarray(point)) or probe(point, friction)
+    robot.touch_segments(m, lambda p, rng: friction_truth(LIB.materials[int(seq.scene.closest(p[None])[0][0])],
+                                                          rng, 20)[1], np.random.default_rng(0))
+    assert len(asked) >= 6
+    reach = np.ceil(s.contact_radius / s.voxel_size)
+    at = {tuple(v): k for v, k in zip(voxels.tolist(), keys.tolist())}
+    for point in asked:
+        v = np.rint(point / s.voxel_size).astype(np.int64)
+        near = np.linalg.norm(voxels[surface] - v, axis=1) <= reach
+        assert set(keys[surface][near].tolist()) == {at[tuple(v.tolist())]}
+
+
 def test_the_simulated_probe_answers_with_the_surface_its_approach_meets_not_the_one_it_covers():
     """The ice scene's 6 mm patch lies on the floor: at the map's voxel centres over the patch the covered
     floor's top is as near as the patch, and a probe coming down along the map's normal meets the patch;
