@@ -10,7 +10,8 @@ Contents (format ``touchmap-map``, version ``FORMAT_VERSION``; versions 2 and 3 
   the grid's size. Rows are in the grid's own dtypes (float32; ``weight`` and ``color`` uint16, colour in
   the grid's units, ``fusion.layout``) except, unless saved ``exact``, ``tsdf`` as float16 (a TSDF step
   of at most 2^-11 of the truncation distance, 0.02 mm at 1 cm voxels). Members that compress well (masks,
-  ``beta``, ``segment``, colour, the tables) are deflated (level 1); float16 rows, which do not, are stored.
+  ``beta``, ``segment``, ``weight``, the tables) are deflated (level 1); float16 rows and ``color``
+  (``STORED``), which do not, are stored.
   Checkpoints are saved ``exact`` (a resumed run gives the same map bit for bit); ``map.npz`` compact;
 - with the sparse layout, its table: ``ng_keys`` (m, 3) int32 and ``ng_a``, ``ng_kappa``, ``ng_b``,
   ``ng_gamma`` (m, k) float32;
@@ -60,6 +61,10 @@ OLD_COLOR_UNIT = 255.0 * COLOR_UNIT
 """Stored colour of versions 2 and 3 (RGB / 255) times this is the grid's."""
 DEFLATE_LEVEL = 1
 """zlib level of deflated members: beta rows shrink about 20x at level 1, at 200 MB/s here."""
+STORED = ("color",)
+"""Members stored, not deflated, besides float16 ones: the room's colour rows (36.7 MiB, image noise in their
+low bits) deflated to 31.1 MiB in 1.3 s, half of saving its map (2.8 -> 1.8 s alone; the whole export,
+three runs each in one process: 6.1-6.9 -> 5.4-6.3 s); stored, its map.npz is 53 -> 61 MB."""
 CHUNK_BLOCKS = 512
 """Blocks read per step when saving (16 MB of the room's beta rows); a multiple of 8, so that a chunk's
 voxel mask packs into whole bytes at any block resolution."""
@@ -148,13 +153,13 @@ class _UsedRows:
 
 
 def _write_npz(f: Any, arrays: dict[str, np.ndarray | _UsedRows]) -> None:
-    """An ``.npz`` (what ``np.load`` reads): float16 members stored, the rest deflated at ``DEFLATE_LEVEL``;
-    ``_UsedRows`` members written a chunk at a time."""
+    """An ``.npz`` (what ``np.load`` reads): float16 and ``STORED`` members stored, the rest deflated at
+    ``DEFLATE_LEVEL``; ``_UsedRows`` members written a chunk at a time."""
     with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=DEFLATE_LEVEL,
                          allowZip64=True) as zf:
         for name, arr in arrays.items():
             info: str | zipfile.ZipInfo = f"{name}.npy"
-            if arr.dtype == np.float16:
+            if arr.dtype == np.float16 or name in STORED:
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
                 info.compress_type = zipfile.ZIP_STORED
             with zf.open(info, "w", force_zip64=True) as member:

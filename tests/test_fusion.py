@@ -652,6 +652,18 @@ def test_a_compact_map_loads_to_the_same_map(tmp_path):
             assert np.array_equal(x[k], y[k]), k
 
 
+def test_map_files_store_what_does_not_compress_and_deflate_the_rest(tmp_path):
+    """Colour rows (image noise in their low bits) and float16 rows are stored as they are, the members that
+    shrink (beta, weight, masks, tables) deflated: the room's colour cost half of saving its map to deflate
+    by 15%."""
+    import zipfile
+
+    with zipfile.ZipFile(save_map(noisy_map(), tmp_path / "map.npz")) as zf:
+        method = {i.filename[:-4]: i.compress_type for i in zf.infolist()}
+    assert {n for n, c in method.items() if c == zipfile.ZIP_STORED} == {"color", "tsdf"}
+    assert method["beta"] == method["weight"] == method["beta_mask"] == zipfile.ZIP_DEFLATED
+
+
 def test_saving_holds_a_chunk_of_the_rows_not_all_of_them(tmp_path, monkeypatch):
     """save_map finds the used rows in one pass and writes them in a second, a chunk of blocks at a time: the
     memory it allocates (numpy's, traced) stays well below the rows it writes, and the file is the same."""
