@@ -6,12 +6,9 @@ Discovery", RA-L 2019) in spirit: every voxel carries a segment id and a confide
 ``segment``); each frame's instance masks reach voxels through the semantic update's pixel samples; a mask is
 given the segment most of its already-labelled voxels carry when that is at least ``MATCH_SHARE`` of them,
 else a new segment; a mask that covers ``MERGE_SHARE`` of the voxels in view of both its segment and a
-second one votes for merging the two, and the two merge once they have ``MERGE_VOTES`` votes from at least
-``MERGE_RATIO`` of the frames that saw both (``together``: each with ``SEEN_VOXELS`` voxels in view), so a
-mask model that misses an object in a few frames, its pixels then taken by the mask of what it stands on,
-does not fuse the two for good (a union-find ``parent`` table, so no voxel is rewritten). Each voxel's
-label then follows ``fuse_label``: the same id raises its confidence, another lowers it, and at zero the
-voxel takes the new id.
+second one votes for merging the two, and ``MERGE_VOTES`` votes merge them (a union-find ``parent`` table,
+so no voxel is rewritten). Each voxel's label then follows ``fuse_label``: the same id raises its confidence, another
+lowers it, and at zero the voxel takes the new id.
 
 Touch: each drag is a record (its segment, the class vision sees at the contact, contact point, radius and
 per-class log evidence, from ``inference.touch``). A touched surface is a segment's voxels that vision sees
@@ -46,17 +43,7 @@ MERGE_SHARE = 0.5
 """A mask that covers this share of the voxels in view of each of two segments votes to merge them (a mask
 that only spills onto a neighbour covers a sliver of it)."""
 MERGE_VOTES = 5
-"""Votes (frames) after which two segments are merged..."""
-MERGE_RATIO = 0.5
-"""... when they are also at least this share of the frames that saw both. Without it, five frames in
-which the mask model missed a box and the floor's mask took its pixels fused box and floor, and the
-segment's three drags were then shared between their looks, one each (one drag rarely outweighs vision):
-on development maps (``random:`` 1200-1219, 3 realizations of the drags) camouflaged objects corrected
-16 -> 17 of 66, correctly seen objects kept 271 of 288 and spill 0.27% both; ice seen as flooring, 10
-development maps (seeds 16238-18160): 4 -> 7 corrected; wood seen as rocks, 12 development maps: 9 of 12
-both. At 0.25 nothing changed; at 0.75 as at 0.5 but spill 0.43%."""
-SEEN_VOXELS = 20
-"""A frame saw a segment when at least this many of its voxels were in view."""
+"""Votes (frames) after which two segments are merged."""
 MAX_CONFIDENCE = 10.0
 """Cap of a voxel's label confidence, so a label seen long ago can still be replaced."""
 MIN_VOXELS = 5
@@ -91,8 +78,6 @@ class Segments:
         self.k = k
         self.parent = np.zeros(1, dtype=np.int64)
         self.votes: dict[tuple[int, int], int] = {}
-        self.together: dict[tuple[int, int], int] = {}
-        """Frames that saw both segments of a pair (``SEEN_VOXELS``), the pairs' ids as when counted."""
         self.drag_segment = np.zeros(0, dtype=np.int64)
         self.drag_look = np.zeros(0, dtype=np.int64)
         self.drag_point = np.zeros((0, 3))
@@ -138,15 +123,11 @@ class Segments:
         key, overlap = np.unique(instance[labelled] << 32 | segment[labelled], return_counts=True)
         pairs = np.stack([key >> 32, key & 0xFFFFFFFF])
         in_view = dict(zip(*(x.tolist() for x in np.unique(segment[labelled], return_counts=True))))
-        seen = sorted(s for s, c in in_view.items() if c >= SEEN_VOXELS)
-        for i, a in enumerate(seen):
-            for b in seen[i + 1:]:
-                self.together[(a, b)] = self.together.get((a, b), 0) + 1
         for m, n in zip(ids.tolist(), total.tolist()):
             sel = pairs[0] == m
             segs, counts = pairs[1][sel], overlap[sel]
-            labelled_voxels = int(counts.sum())
-            if labelled_voxels and counts.max() >= MATCH_SHARE * labelled_voxels:
+            seen = int(counts.sum())
+            if seen and counts.max() >= MATCH_SHARE * seen:
                 order = np.argsort(-counts, kind="stable")
                 best = int(segs[order[0]])
                 out[m] = best
@@ -156,7 +137,7 @@ class Segments:
                     if c >= MERGE_SHARE * in_view[s]:
                         key = (min(best, s), max(best, s))
                         self.votes[key] = self.votes.get(key, 0) + 1
-                        if self.votes[key] >= max(MERGE_VOTES, MERGE_RATIO * self.together.get(key, 0)):
+                        if self.votes[key] >= MERGE_VOTES:
                             self.merge(*key)
             elif n >= MIN_VOXELS:
                 out[m] = int(self.new_ids(1)[0])
@@ -239,10 +220,8 @@ class Segments:
     # -- storage ---------------------------------------------------------------------------------------------
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        votes, together = (np.array([[a, b, n] for (a, b), n in d.items()], dtype=np.int64).reshape(-1, 3)
-                           for d in (self.votes, self.together))
-        return {"seg_parent": self.parent, "seg_votes": votes, "seg_together": together,
-                "drag_segment": self.drag_segment,
+        votes = np.array([[a, b, n] for (a, b), n in self.votes.items()], dtype=np.int64).reshape(-1, 3)
+        return {"seg_parent": self.parent, "seg_votes": votes, "drag_segment": self.drag_segment,
                 "drag_look": self.drag_look,
                 "drag_point": self.drag_point, "drag_radius": self.drag_radius, "drag_log_z": self.drag_log_z,
                 "drag_prior": self.drag_prior}
@@ -251,8 +230,7 @@ class Segments:
     def from_arrays(cls, k: int, arrays: dict[str, np.ndarray]) -> "Segments":
         s = cls(k)
         s.parent = np.asarray(arrays["seg_parent"], dtype=np.int64)
-        s.votes, s.together = ({(int(a), int(b)): int(n) for a, b, n in np.reshape(arrays.get(name, ()), (-1, 3))}
-                               for name in ("seg_votes", "seg_together"))  # no seg_together before version 5
+        s.votes = {(int(a), int(b)): int(n) for a, b, n in np.asarray(arrays["seg_votes"]).reshape(-1, 3)}
         s.drag_segment = np.asarray(arrays["drag_segment"], dtype=np.int64)
         s.drag_look = np.asarray(arrays["drag_look"], dtype=np.int64)
         s.drag_point = np.asarray(arrays["drag_point"], dtype=np.float64).reshape(-1, 3)

@@ -49,13 +49,11 @@ from fusion.segments import Segments
 from fusion.settings import MapSettings
 
 FORMAT = "touchmap-map"
-FORMAT_VERSION = 5
+FORMAT_VERSION = 4
 """2: voxel segments (grid attribute ``segment``) and the segment table with the drag records; later the
 optional ``cameras``. 3: members deflated, ``weight`` uint16, ``tsdf`` and ``color`` float16 (``COMPACT``).
-4: ``color`` uint16 in the grid's units (RGB x ``COLOR_UNIT``; before, float16 or float32 RGB / 255).
-5: ``seg_together``, the frames that saw each pair of segments (``fusion.segments.MERGE_RATIO``); a map of an
-earlier version loads with none counted, so its pairs merge on ``MERGE_VOTES`` votes alone until seen again."""
-READS = (2, 3, 4, 5)
+4: ``color`` uint16 in the grid's units (RGB x ``COLOR_UNIT``; before, float16 or float32 RGB / 255)."""
+READS = (2, 3, 4)
 """Versions ``load_map`` reads."""
 COMPACT = {"weight": ("<u2",), "tsdf": ("<f2",), "color": ("<u2", "<f2")}
 """Attributes that may be stored in other dtypes than float32 (float16 colour: versions 3 and before)."""
@@ -71,13 +69,10 @@ CHUNK_BLOCKS = 512
 """Blocks read per step when saving (16 MB of the room's beta rows); a multiple of 8, so that a chunk's
 voxel mask packs into whole bytes at any block resolution."""
 SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)),
-                  "seg_together": ("<i8", (None, 3)),
                   "drag_segment": ("<i8", (None,)), "drag_look": ("<i8", (None,)), "drag_point": ("<f8", (None, 3)),
                   "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
                   "drag_prior": ("<f8", (None, "k"))}
 """The segment table and drag records (``fusion.segments.Segments.to_arrays``): dtype and shape, k = classes."""
-SINCE = {"seg_together": 5}
-"""Segment arrays that files of earlier versions do not hold."""
 _BITS = "little"
 
 
@@ -234,8 +229,7 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
                 for name in NG_NAMES:
                     _expect(members, f"ng_{name}", "<f4", (m, k), where)
             for name, (dtype, shape) in SEGMENT_ARRAYS.items():
-                if meta["version"] >= SINCE.get(name, 0):
-                    _expect(members, name, dtype, tuple(k if e == "k" else e for e in shape), where)
+                _expect(members, name, dtype, tuple(k if e == "k" else e for e in shape), where)
             if "cameras" in members:
                 _expect(members, "cameras", "<f8", (None, 4, 4), where)
             smap = SemanticMap(library, preset, block_count=max(n, DEFAULT_BLOCK_COUNT), device=device,
@@ -336,7 +330,7 @@ def _fill(smap: SemanticMap, npz: Any, masks: dict[str, np.ndarray], sparse: boo
 
 def _segments(npz: Any, k: int, where: str) -> Segments:
     """The segment table, checked: parents point at earlier or equal ids, drags at known segments."""
-    arrays = {name: npz[name] for name in SEGMENT_ARRAYS if name in npz.files}
+    arrays = {name: npz[name] for name in SEGMENT_ARRAYS}
     parent = arrays["seg_parent"]
     if len(parent) == 0 or parent[0] != 0 or (parent < 0).any() or (parent > np.arange(len(parent))).any():
         raise InputError(f"{where}: the segment table is damaged")

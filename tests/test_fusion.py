@@ -750,14 +750,13 @@ def test_a_version_2_map_still_loads(tmp_path):
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(arrays["meta"].tobytes())
     meta["version"] = 2
-    del arrays["seg_together"]  # version 5's
     arrays["weight"] = arrays["weight"].astype(np.float32)
     arrays["color"] = arrays["color"] / np.float32(255 * 255)  # the grid's uint16 RGB x 255 as RGB / 255
     np.savez(tmp_path / "v2.npz", **{**arrays, "meta": np.frombuffer(json.dumps(meta).encode(), np.uint8)})
     sa, sb = voxel_table(m), voxel_table(load_map(tmp_path / "v2.npz"))
     for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
-    assert store.FORMAT_VERSION == 5
+    assert store.FORMAT_VERSION == 4
 
 
 def test_save_is_atomic_and_leaves_no_temporary_files(tmp_path):

@@ -204,30 +204,6 @@ def test_masks_that_keep_covering_two_segments_merge_them():
     assert np.mean(segs == np.bincount(segs).argmax()) >= 0.85  # the rest: the floor's, at the board's rim
 
 
-def test_a_mask_model_that_misses_an_object_in_a_few_frames_does_not_merge_it_into_its_neighbour():
-    """A box on a floor, both seen in 20 frames: in 5 the mask model misses the box and the floor's mask takes
-    its pixels (a vote to merge the two in each). Five votes of twenty frames do not merge them; a pair one
-    mask covers in most of the frames that see it does merge (after MERGE_VOTES of them). The frames seen
-    together are kept with the map (a resumed run merges as an uninterrupted one)."""
-    from fusion.segments import MERGE_VOTES, Segments
-
-    table = Segments(LIB.k)
-    floor, box = table.new_ids(2).tolist()
-    segment = np.repeat([floor, box], [100, 40])
-    apart, missed = np.repeat([1, 2], [100, 40]), np.ones(140, dtype=np.int64)
-    for i in range(20):
-        table.associate(missed if i % 4 == 0 else apart, segment)
-    assert table.votes[(floor, box)] == 5 and table.resolve(np.array([box]))[0] == box
-    assert Segments.from_arrays(LIB.k, table.to_arrays()).together == table.together == {(floor, box): 20}
-
-    wall, shelf = table.new_ids(2).tolist()
-    segment = np.repeat([wall, shelf], [100, 40])
-    for i in range(MERGE_VOTES):
-        assert table.resolve(np.array([shelf]))[0] == shelf
-        table.associate(np.ones(140, dtype=np.int64), segment)
-    assert table.resolve(np.array([shelf]))[0] == wall
-
-
 # -- touch that corrects segments and persists ----------------------------------------------------------------
 
 def camouflaged_board(m: SemanticMap, frames, seq, repeat: int = 1) -> None:
