@@ -52,8 +52,6 @@ LEGEND_PAD = 8
 SWATCH = 14
 SPACING_SAMPLE = 65536
 """``cluster`` takes the mesh's edge spacing as the median over about this many of its triangles."""
-MULTISAMPLES = 4
-"""Samples per pixel of the views' antialiasing (what pyvista's plotter used)."""
 
 
 class Box(NamedTuple):
@@ -316,10 +314,12 @@ def cluster(vertices: np.ndarray, triangles: np.ndarray,
 
 class _Views:
     """One off-screen VTK window that draws the panels one after the other, lit by a light kit (key, fill,
-    back and head lights), each mesh flat-shaded in its vertex colours, with ``MULTISAMPLES`` antialiasing.
-    Consecutive panels of one reduced mesh share its actor: only its colours change. On the room's mesh each
-    draw is about 0.55 s of OSMesa rendering (0.28 s without multisampling); a pyvista plotter and an actor a
-    panel cost 0.3 s more in all, and pyvista's plotting module 1.8 s of imports."""
+    back and head lights), each mesh flat-shaded in its vertex colours, antialiased by FXAA (a pass over the
+    drawn image). Consecutive panels of one reduced mesh share its actor: only its colours change. On the
+    room's mesh the three panels took 1.28 s with 4 samples a pixel (what pyvista's plotter used; 0.55 s of
+    OSMesa rendering a draw), 0.80-0.94 s with FXAA and 0.77 s with neither, edges looking the same at twice
+    the size with either antialiasing; a pyvista plotter and an actor a panel cost 0.3 s more in all, and
+    pyvista's plotting module 1.8 s of imports."""
 
     def __init__(self):
         from vtkmodules.vtkRenderingCore import vtkLightKit, vtkRenderer, vtkRenderWindow
@@ -330,7 +330,8 @@ class _Views:
         vtkLightKit().AddLightsToRenderer(self._renderer)
         self._window = vtkRenderWindow()
         self._window.SetOffScreenRendering(True)
-        self._window.SetMultiSamples(MULTISAMPLES)
+        self._window.SetMultiSamples(0)
+        self._renderer.UseFXAAOn()
         self._window.AddRenderer(self._renderer)
         self._mesh = self._markers = None
         self._key: tuple[int, int] | None = None

@@ -216,6 +216,21 @@ def test_panels_of_one_mesh_each_show_their_own_colours_and_markers(tmp_path):
     np.testing.assert_array_equal(views[3], views[0])
 
 
+def test_the_edges_of_a_mesh_are_antialiased(tmp_path):
+    """A flat red square seen at a slant on white: without antialiasing every drawn pixel is either the face's
+    one colour or the background; antialiased, its edges blend the two."""
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+    panel = Panel(vertices, np.array([[0, 1, 2], [0, 2, 3]]), np.tile([200, 30, 30], (4, 1)).astype(np.uint8))
+    box, _ = panel_boxes(panel, SIZE)
+    img = np.asarray(Image.open(render_panels([panel], tmp_path / "r.png", SIZE)).convert("RGB")).astype(int)
+    view = img[box.y0:box.y1, box.x0:box.x1]
+    drawn = np.abs(view - 255).max(axis=-1) > 8
+    colors, counts = np.unique(view[drawn], axis=0, return_counts=True)
+    face = colors[counts.argmax()]
+    blended = drawn & (np.abs(view - face).max(axis=-1) > 8)
+    assert drawn.sum() > 1000 and blended.sum() > 0.01 * drawn.sum()
+
+
 # -- legends ------------------------------------------------------------------------------------------------------
 
 def test_legend_strip_never_covers_the_mesh(tmp_path):
