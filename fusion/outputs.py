@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fusion.blas import one_blas_thread
 from fusion.evaluation import label_accuracy
 from fusion.heap import release_freed_memory
 from fusion.inputs import UNKNOWN_LABEL
@@ -45,9 +46,10 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     smap = run.map
     release_freed_memory()  # what fusion freed, before the export allocates on top of it
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=2) as pool:
+    with one_blas_thread(), ThreadPoolExecutor(max_workers=2) as pool:
         # The map is only read from here on. map.npz (zlib and array copies), the map's tallies (numpy) and the
-        # picture (VTK) release the GIL for most of their work: they run beside the mesh and its PLYs.
+        # picture (VTK) release the GIL for most of their work: they run beside the mesh and its PLYs
+        # (fusion.blas: without OpenBLAS's spinning threads).
         saved = pool.submit(save_map, smap, out / "map.npz")
         tallies = pool.submit(_tallies_then_warm_up, smap, render)
         mesh = smap.extract_mesh("class")

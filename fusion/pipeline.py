@@ -25,6 +25,7 @@ import numpy as np
 from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
 from inference.presets import Preset
+from fusion.blas import one_blas_thread
 from fusion.checkpoint import load_checkpoint, save_checkpoint
 from fusion.evaluation import GroundTruthViews
 from fusion.grid import SemanticMap
@@ -229,20 +230,21 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     start = run.next_frame
     for i in [i for i in decoded if i < start]:
         del decoded[i]
-    ahead = ThreadPoolExecutor(1, thread_name_prefix="prepare") if overlap else None
-    pending = ahead.submit(_prepare, run, start, model, remap, decoded) if ahead and start < n else None
-    try:
-        for i in range(start, n):
-            if pending is not None:
-                prepared = pending.result()
-                pending = ahead.submit(_prepare, run, i + 1, model, remap, decoded) if i + 1 < n else None
-            else:
-                prepared = _prepare(run, i, model, remap, decoded)
-            _apply(run, prepared, tracker)
-            _after_frame(run, i, n, start, tracker, progress, every, folder)
-    finally:
-        if ahead is not None:
-            ahead.shutdown(cancel_futures=True)
+    with one_blas_thread():  # the stages share the cores (fusion.blas)
+        ahead = ThreadPoolExecutor(1, thread_name_prefix="prepare") if overlap else None
+        pending = ahead.submit(_prepare, run, start, model, remap, decoded) if ahead and start < n else None
+        try:
+            for i in range(start, n):
+                if pending is not None:
+                    prepared = pending.result()
+                    pending = ahead.submit(_prepare, run, i + 1, model, remap, decoded) if i + 1 < n else None
+                else:
+                    prepared = _prepare(run, i, model, remap, decoded)
+                _apply(run, prepared, tracker)
+                _after_frame(run, i, n, start, tracker, progress, every, folder)
+        finally:
+            if ahead is not None:
+                ahead.shutdown(cancel_futures=True)
     if not run.used:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
         hint = "".join(f"; {w}" for w in run.warnings if w.startswith(DEPTH_WARNING))

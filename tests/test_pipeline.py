@@ -251,3 +251,35 @@ def test_overlapped_stages_give_the_map_of_a_sequential_run():
         assert a.seconds.keys() == b.seconds.keys()
         if segmenter is None:
             assert ma.seen == mb.seen
+
+
+class _BlasWatcher(_SlowSegmenter):
+    """``_SlowSegmenter`` that records OpenBLAS's thread counts while it predicts."""
+
+    def predict(self, rgb: np.ndarray) -> np.ndarray:
+        from fusion.blas import blas_threads
+        self.threads = getattr(self, "threads", []) + [blas_threads()]
+        return super().predict(rgb)
+
+
+@pytest.mark.skipif(not __import__("fusion.blas").blas.blas_threads(), reason="no OpenBLAS loaded")
+def test_openblas_runs_one_thread_while_a_map_is_made_and_exported_and_is_restored_after(tmp_path, monkeypatch):
+    """OpenBLAS's idle threads spin and take the cores the stages share (``fusion.blas``): fusion, its prepare
+    thread and the export run with one, and the user's count comes back after."""
+    from fusion import outputs
+    from fusion.blas import blas_threads, one_blas_thread
+
+    before = blas_threads()
+    with one_blas_thread():
+        assert blas_threads() == [1] * len(before)
+    assert blas_threads() == before
+    seq = make_scene("board", frames=3, width=160, height=120, seed=3)
+    for overlap in (True, False):
+        model = _BlasWatcher(LIB.k)
+        run = map_sequence(seq, segmenter=model, overlap=overlap, voxel_size=0.02)
+        assert model.threads == [[1] * len(before)] * 3
+    seen = []
+    saving = outputs.save_map
+    monkeypatch.setattr(outputs, "save_map", lambda *a, **kw: (seen.append(blas_threads()), saving(*a, **kw))[1])
+    write_outputs(run, tmp_path, render=False)
+    assert seen == [[1] * len(before)] and blas_threads() == before

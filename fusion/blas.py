@@ -1,0 +1,74 @@
+"""OpenBLAS kept to one thread while a run's stages share the cores.
+
+numpy hands its matrix products to OpenBLAS, which splits even a (32768, 15) by (15,) product of the point
+query over every core; its idle workers then spin for a while before they sleep. The pipeline's products are
+small (k classes, 3x3 rotations, 32 mask coefficients) and its stages already run side by side (a frame's
+decode and segmentation beside the fusion of the one before; map.npz, the picture and the PLYs beside the
+mesh), so the spinning only took the other core from them: the room mesh's point query used 1.9 CPU seconds in
+0.96 s, 0.9 s with one thread. Measured on the room (45 frames at 640x480, ``--segmenter labels``, 2 cores,
+two runs each interleaved): fusion 4.8-5.0 -> 3.9 s, export 4.3-5.0 -> 3.7-4.1 s.
+
+``one_blas_thread()`` sets OpenBLAS's thread count to one for a block and restores it after. It finds the
+OpenBLAS builds loaded in the process (numpy's, OpenCV's) through ``/proc/self/maps``; where there is none
+(another BLAS, another system) it does nothing.
+"""
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Iterator
+from contextlib import contextmanager
+from functools import cache
+from pathlib import Path
+
+SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+           ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+           ("openblas_get_num_threads", "openblas_set_num_threads"))
+"""(get, set) thread-count functions of OpenBLAS builds: numpy's scipy-openblas (64-bit ints), OpenBLAS built
+with a 64-bit suffix, plain OpenBLAS."""
+
+
+def _loaded_openblas() -> list[str]:
+    """Paths of the OpenBLAS libraries mapped into this process (none where /proc is missing)."""
+    try:
+        lines = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return []
+    paths = {line.split(maxsplit=5)[-1] for line in lines if "openblas" in line.rsplit("/", 1)[-1].lower()}
+    return sorted(p for p in paths if p.startswith("/"))
+
+
+@cache
+def _controls() -> tuple[tuple, ...]:
+    """(get, set) ctypes functions of each OpenBLAS loaded now (numpy is imported before this runs)."""
+    out = []
+    for path in _loaded_openblas():
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get, put in SYMBOLS:
+            if hasattr(lib, get) and hasattr(lib, put):
+                getter, setter = getattr(lib, get), getattr(lib, put)
+                getter.restype, setter.restype, setter.argtypes = ctypes.c_int, None, [ctypes.c_int]
+                out.append((getter, setter))
+                break
+    return tuple(out)
+
+
+def blas_threads() -> list[int]:
+    """The thread count of each OpenBLAS loaded (empty where none is found)."""
+    return [get() for get, _ in _controls()]
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Within the block every OpenBLAS loaded uses one thread; their counts are restored after."""
+    controls = _controls()
+    before = [get() for get, _ in controls]
+    for _, put in controls:
+        put(1)
+    try:
+        yield
+    finally:
+        for (_, put), n in zip(controls, before):
+            put(n)
