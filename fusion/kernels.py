@@ -476,6 +476,42 @@ def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, paren
 
 
 @njit(cache=True, nogil=True)
+def belief_summaries(probs, a, var):  # pragma: no cover - compiled
+    """What the point query reports of each row of class probabilities (n, k) float64, in one pass: the
+    rows as float32, the most likely class (the first largest of the float32 values, as numpy's ``argmax``)
+    and its probability, the entropy -sum p log p of the float32 values (0 log 0 = 0,
+    ``inference.dirichlet.entropy``), and the mean and standard deviation of the friction mixture whose class
+    components have means ``a`` (k,) and variances ``var`` (k,): m = sum_i p_i a_i, v = sum_i p_i var_i +
+    sum_i p_i (a_i - m)^2 (``inference.normal_gamma.friction_mean`` / ``friction_variance``; infinite where a
+    class of p_i > 0 has infinite variance). Results agree with those numpy expressions to float32
+    rounding."""
+    n, k = probs.shape
+    p32 = np.empty((n, k), dtype=np.float32)
+    label = np.empty(n, dtype=np.int64)
+    conf = np.empty(n, dtype=np.float32)
+    ent = np.empty(n, dtype=np.float32)
+    mean = np.empty(n, dtype=np.float32)
+    std = np.empty(n, dtype=np.float32)
+    for i in range(n):
+        best, top, h, m = 0, np.float32(-1.0), np.float32(0.0), 0.0
+        for j in range(k):
+            q = np.float32(probs[i, j])
+            p32[i, j] = q
+            if q > top:
+                best, top = j, q
+            if q > 0:
+                h -= q * np.log(q)
+            m += probs[i, j] * a[j]
+        v = 0.0
+        for j in range(k):
+            if probs[i, j] > 0:
+                d = a[j] - m
+                v += probs[i, j] * (var[j] + d * d)
+        label[i], conf[i], ent[i], mean[i], std[i] = best, top, h, m, np.sqrt(v)
+    return p32, label, conf, ent, mean, std
+
+
+@njit(cache=True, nogil=True)
 def voxel_tallies(beta, segment, weight, parent, blocks, r3, initial):  # pragma: no cover - compiled
     """One pass over the voxels of the blocks ``blocks`` (buffer indices) of a map no drag has touched, for
     its summary: (voxels with class evidence per most likely class (k,) (``fusion.outputs.voxel_counts``);

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from inference.dirichlet import class_probabilities, entropy
-from inference.normal_gamma import friction_mean, friction_variance
+from inference.normal_gamma import friction_mean, friction_variance, predictive_variance
 from fusion.inputs import as_points
 
 try:
@@ -236,18 +236,16 @@ def compiles(smap: "SemanticMap") -> bool:
 
 def _query_compiled(smap: "SemanticMap", points: np.ndarray, table: tuple) -> QueryResult:
     """``_query_chunk`` by ``fusion.kernels.point_beliefs`` over the map's ``block_table``; points with a probed
-    corner voxel (their friction is the 8k-component mixture) are answered by ``_query_chunk``."""
-    n = len(points)
+    corner voxel (their friction is the 8k-component mixture) are answered by ``_query_chunk``. What is
+    reported of the probabilities (most likely class, entropy, friction moments) comes from one pass over
+    them (``fusion.kernels.belief_summaries``; on the room mesh's 1.36 M vertices 0.28 -> 0.18 s, most of it
+    the entropy's logarithms)."""
     probs, observed, segment = kernels.point_beliefs(
         points, smap.settings.voxel_size, smap.settings.block_resolution, *table, smap.attribute_view("beta"),
         smap.attribute_view("segment"), smap.segments.parent, smap.initial_beta, EVIDENCE_FLOOR)
-    prior = tuple(x.astype(np.float64) for x in smap.ng_prior)
-    mean = friction_mean(probs, prior[0])
-    var = friction_variance(probs, *prior)
-    probs = probs.astype(np.float32)
-    label = probs.argmax(axis=1)
-    out = QueryResult(probs, label, probs[np.arange(n), label], entropy(probs).astype(np.float32),
-                      mean.astype(np.float32), np.sqrt(var).astype(np.float32), observed, segment)
+    a, kappa, b, gamma = (x.astype(np.float64) for x in smap.ng_prior)
+    probs, label, conf, ent, mean, std = kernels.belief_summaries(probs, a, predictive_variance(kappa, b, gamma))
+    out = QueryResult(probs, label, conf, ent, mean, std, observed, segment)
     if smap.ng.may_hold():
         t = np.flatnonzero(touched(smap, points))
         if len(t):
