@@ -105,12 +105,20 @@ def vertex_query(smap: "SemanticMap", vertices: np.ndarray, normals: np.ndarray 
     of ``NORMAL_REACH`` steps along its normal that has some. Depth noise puts a pixel's surface point, which
     receives its evidence, a voxel or two off the fused surface along the view, outside the vertex's cell:
     the cone scene mapped at 1 cm (12 frames, 160x120) had 13% of its vertices without evidence in their own
-    cell, 4% after the steps. Vertices with evidence in their cell take no steps, and none does when the map holds
-no class evidence at all (the steps could find none)."""
+    cell, 4% after the steps. Vertices with evidence in their cell take no steps, and none does when the map
+    holds no class evidence at all (the steps could find none).
+
+    A map with no class evidence, no touched friction and no drag (one fused without a segmenter) holds the
+    same belief, the prior, at every point: its vertices take the answer at one point where no block is
+    allocated rather than each its own query (the room: 0.7 s of the export with ``--segmenter none``)."""
     from fusion.query import QueryResult
 
+    if not smap.has_class_evidence():
+        if not smap.ng.may_hold() and not len(smap.segments.drag_segment):
+            return _everywhere(smap.query(_outside(smap)), len(vertices))
+        return smap.query(vertices.astype(np.float64))
     q = smap.query(vertices.astype(np.float64))
-    if normals is None or q.observed.all() or not smap.has_class_evidence():
+    if normals is None or q.observed.all():
         return q
     fields = {name: getattr(q, name) for name in QueryResult.__dataclass_fields__}  # q's own arrays, filled in
     for step in NORMAL_REACH:
@@ -123,6 +131,21 @@ no class evidence at all (the steps could find none)."""
         for name in fields:
             fields[name][got] = getattr(r, name)[r.observed]
     return QueryResult(**fields)
+
+
+def _outside(smap: "SemanticMap") -> np.ndarray:
+    """(1, 3) a world point whose 8 corner voxels lie in no allocated block (two blocks beyond the highest)."""
+    keys, _ = smap.active_blocks()
+    top = keys.max(axis=0) if len(keys) else np.zeros(3)
+    return ((top + 2.5) * smap.settings.block_resolution * smap.settings.voxel_size)[None].astype(np.float64)
+
+
+def _everywhere(one: "QueryResult", n: int) -> "QueryResult":
+    """The one-point query ``one`` repeated for n points."""
+    from fusion.query import QueryResult
+
+    return QueryResult(**{name: np.repeat(getattr(one, name), n, axis=0)
+                          for name in QueryResult.__dataclass_fields__})
 
 
 def recolor(mesh: SemanticMesh, color_by: str, class_colors: np.ndarray,

@@ -156,17 +156,31 @@ def test_mesh_semantics_are_those_of_the_numpy_query(cone_map, monkeypatch):
     same_beliefs({f: fast[f] for f in fields}, {f: ref[f] for f in fields}, fast["label"], ref["label"], probs)
 
 
-def test_a_map_without_class_evidence_queries_its_vertices_once(cone_small, monkeypatch):
+def test_a_map_without_class_evidence_answers_every_vertex_with_the_prior_of_one_query(cone_small, monkeypatch):
+    """Fused without a segmenter, every point holds the prior: the mesh's vertices get the answer at one point,
+    the same as querying each; a drag on such a map brings back the query of every vertex."""
     from fusion.inputs import UNKNOWN_LABEL
+    from fusion.mesh import vertex_query
     from fusion.pipeline import map_sequence
+    from fusion.query import QueryResult
 
     smap = map_sequence(cone_small, segmenter="none").map
     calls = []
     query = smap.query
     monkeypatch.setattr(smap, "query", lambda p: calls.append(len(p)) or query(p))
     mesh = smap.extract_mesh()
-    assert len(calls) == 1 and calls[0] == len(mesh.vertices) > 0
+    assert calls == [1] and len(mesh.vertices) > 0
     assert (mesh.properties["label"] == UNKNOWN_LABEL).all()
+    v = mesh.vertices.astype(np.float64)
+    each, once = query(v), vertex_query(smap, mesh.vertices, mesh.normals)
+    for name in QueryResult.__dataclass_fields__:
+        a, b = getattr(each, name), getattr(once, name)
+        assert a.shape == b.shape and a.dtype == b.dtype, name
+        np.testing.assert_allclose(b, a, rtol=1e-6, atol=0, err_msg=name)
+    smap.segments.add_drag(0, 0, v[0], 0.05, np.zeros(smap.k), np.full(smap.k, 1 / smap.k))
+    calls.clear()
+    vertex_query(smap, mesh.vertices, mesh.normals)
+    assert calls == [len(v)]
 
 
 def test_compiled_map_tallies_equal_the_numpy_ones(cone_map):
