@@ -8,6 +8,9 @@ mesh), so the spinning only took the other core from them: the room mesh's point
 0.96 s, 0.9 s with one thread. Measured on the room (45 frames at 640x480, ``--segmenter labels``, 2 cores,
 two runs each interleaved): fusion 4.8-5.0 -> 3.9 s, export 4.3-5.0 -> 3.7-4.1 s.
 
+``SemanticMap.integrate``, ``map_sequence``'s frame loop and ``write_outputs`` run inside it (a map fused
+frame by frame through ``integrate``, 40 room frames with labels: 106-119 -> 70-78 ms a frame).
+
 ``one_blas_thread()`` sets OpenBLAS's thread count to one for a block and restores it after. It finds the
 OpenBLAS builds loaded in the process (numpy's, OpenCV's) through ``/proc/self/maps``; where there is none
 (another BLAS, another system) it does nothing.

@@ -30,6 +30,7 @@ from inference.errors import InputError
 from inference.library import MaterialLibrary
 from inference.presets import Preset, get_preset
 from fusion import integrate as _integrate
+from fusion.blas import one_blas_thread
 from fusion import mesh as _mesh
 from fusion import probe as _probe
 from fusion import query as _query
@@ -303,8 +304,12 @@ class SemanticMap:
                   T_wc: np.ndarray, depth_scale: float | None = None,
                   instances: np.ndarray | None = None) -> _integrate.FrameStats:
         """Fuse one RGB-D frame, its class evidence and its instance masks; see
-        ``fusion.integrate.integrate_frame``."""
-        return _integrate.integrate_frame(self, depth, color, semantics, intrinsics, T_wc, depth_scale, instances)
+        ``fusion.integrate.integrate_frame``. OpenBLAS runs one thread meanwhile (``fusion.blas``: the band's
+        rotation woke its workers, which spun on the cores of the next frame's Open3D integrate; 40 room frames
+        with labels, 106-119 -> 76-90 ms a frame)."""
+        with one_blas_thread():
+            return _integrate.integrate_frame(self, depth, color, semantics, intrinsics, T_wc, depth_scale,
+                                              instances)
 
     def probe_ray(self, origin: np.ndarray, direction: np.ndarray, samples: Any,
                   contact_radius: float | None = None, max_distance: float | None = None) -> _probe.ProbeResult:

@@ -265,7 +265,7 @@ class _BlasWatcher(_SlowSegmenter):
 @pytest.mark.skipif(not __import__("fusion.blas").blas.blas_threads(), reason="no OpenBLAS loaded")
 def test_openblas_runs_one_thread_while_a_map_is_made_and_exported_and_is_restored_after(tmp_path, monkeypatch):
     """OpenBLAS's idle threads spin and take the cores the stages share (``fusion.blas``): fusion, its prepare
-    thread and the export run with one, and the user's count comes back after."""
+    thread, the export and ``SemanticMap.integrate`` run with one, and the user's count comes back after."""
     from fusion import outputs
     from fusion.blas import blas_threads, one_blas_thread
 
@@ -283,3 +283,9 @@ def test_openblas_runs_one_thread_while_a_map_is_made_and_exported_and_is_restor
     monkeypatch.setattr(outputs, "save_map", lambda *a, **kw: (seen.append(blas_threads()), saving(*a, **kw))[1])
     write_outputs(run, tmp_path, render=False)
     assert seen == [[1] * len(before)] and blas_threads() == before
+    from fusion import integrate
+    fusing = integrate.integrate_frame
+    monkeypatch.setattr(integrate, "integrate_frame", lambda *a: (seen.append(blas_threads()), fusing(*a))[1])
+    f = seq.frames[0]
+    SemanticMap(LIB, voxel_size=0.02).integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
+    assert seen[-1] == [1] * len(before) and blas_threads() == before  # a map fused frame by frame, too
