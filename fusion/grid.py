@@ -306,7 +306,7 @@ class SemanticMap:
         """Fuse one RGB-D frame, its class evidence and its instance masks; see
         ``fusion.integrate.integrate_frame``. OpenBLAS runs one thread meanwhile (``fusion.blas``: the band's
         rotation woke its workers, which spun on the cores of the next frame's Open3D integrate; 40 room frames
-        with labels, 106-119 -> 76-90 ms a frame)."""
+        with labels, 106-119 -> 70-78 ms a frame)."""
         with one_blas_thread():
             return _integrate.integrate_frame(self, depth, color, semantics, intrinsics, T_wc, depth_scale,
                                               instances)
