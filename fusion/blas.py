@@ -11,13 +11,15 @@ two runs each interleaved): fusion 4.8-5.0 -> 3.9 s, export 4.3-5.0 -> 3.7-4.1 s
 ``SemanticMap.integrate``, ``map_sequence``'s frame loop and ``write_outputs`` run inside it (a map fused
 frame by frame through ``integrate``, 40 room frames with labels: 106-119 -> 70-78 ms a frame).
 
-``one_blas_thread()`` sets OpenBLAS's thread count to one for a block and restores it after. It finds the
+``one_blas_thread()`` sets OpenBLAS's thread count to one for a block and restores it when the last block
+open in the process ends (two maps made in two threads leave the user's count as it was). It finds the
 OpenBLAS builds loaded in the process (numpy's, OpenCV's) through ``/proc/self/maps``; where there is none
 (another BLAS, another system) it does nothing.
 """
 from __future__ import annotations
 
 import ctypes
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import cache
@@ -63,15 +65,27 @@ def blas_threads() -> list[int]:
     return [get() for get, _ in _controls()]
 
 
+_lock = threading.Lock()
+_held: list = [0, []]
+"""Blocks inside ``one_blas_thread`` now (in any thread) and the counts to restore when the last one ends."""
+
+
 @contextmanager
 def one_blas_thread() -> Iterator[None]:
-    """Within the block every OpenBLAS loaded uses one thread; their counts are restored after."""
+    """Within the block every OpenBLAS loaded uses one thread; their counts are restored when the last block
+    open in the process ends (blocks nest and may run in several threads at once)."""
     controls = _controls()
-    before = [get() for get, _ in controls]
-    for _, put in controls:
-        put(1)
+    with _lock:
+        if _held[0] == 0:
+            _held[1] = [get() for get, _ in controls]
+            for _, put in controls:
+                put(1)
+        _held[0] += 1
     try:
         yield
     finally:
-        for (_, put), n in zip(controls, before):
-            put(n)
+        with _lock:
+            _held[0] -= 1
+            if _held[0] == 0:
+                for (_, put), n in zip(controls, _held[1]):
+                    put(n)

@@ -273,6 +273,23 @@ def test_openblas_runs_one_thread_while_a_map_is_made_and_exported_and_is_restor
     with one_blas_thread():
         assert blas_threads() == [1] * len(before)
     assert blas_threads() == before
+    import threading
+    inside, leave = threading.Event(), threading.Event()
+
+    def other() -> None:  # a second thread's block, still open when this thread's ends
+        with one_blas_thread():
+            inside.set()
+            leave.wait()
+    t = threading.Thread(target=other, daemon=True)
+    try:
+        with one_blas_thread():
+            t.start()
+            inside.wait()
+        assert blas_threads() == [1] * len(before)  # the other block is open
+    finally:
+        leave.set()
+        t.join()
+    assert blas_threads() == before
     seq = make_scene("board", frames=3, width=160, height=120, seed=3)
     for overlap in (True, False):
         model = _BlasWatcher(LIB.k)
