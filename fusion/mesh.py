@@ -113,12 +113,11 @@ def vertex_query(smap: "SemanticMap", vertices: np.ndarray, normals: np.ndarray 
     allocated rather than each its own query (the room: 0.7 s of the export with ``--segmenter none``)."""
     from fusion.query import QueryResult
 
-    if not smap.has_class_evidence():
-        if not smap.ng.may_hold() and not len(smap.segments.drag_segment):
-            return _everywhere(smap.query(_outside(smap)), len(vertices))
-        return smap.query(vertices.astype(np.float64))
+    evidence = smap.has_class_evidence()
+    if not evidence and not smap.ng.may_hold() and not len(smap.segments.drag_segment):
+        return _everywhere(smap.query(_outside(smap)), len(vertices))
     q = smap.query(vertices.astype(np.float64))
-    if normals is None or q.observed.all():
+    if normals is None or q.observed.all() or not evidence:
         return q
     fields = {name: getattr(q, name) for name in QueryResult.__dataclass_fields__}  # q's own arrays, filled in
     for step in NORMAL_REACH:

@@ -266,14 +266,15 @@ class _BlasWatcher(_SlowSegmenter):
 def test_openblas_runs_one_thread_while_a_map_is_made_and_exported_and_is_restored_after(tmp_path, monkeypatch):
     """OpenBLAS's idle threads spin and take the cores the stages share (``fusion.blas``): fusion, its prepare
     thread, the export and ``SemanticMap.integrate`` run with one, and the user's count comes back after."""
-    from fusion import outputs
+    import threading
+
+    from fusion import integrate, outputs
     from fusion.blas import blas_threads, one_blas_thread
 
     before = blas_threads()
     with one_blas_thread():
         assert blas_threads() == [1] * len(before)
     assert blas_threads() == before
-    import threading
     inside, leave = threading.Event(), threading.Event()
 
     def other() -> None:  # a second thread's block, still open when this thread's ends
@@ -300,7 +301,6 @@ def test_openblas_runs_one_thread_while_a_map_is_made_and_exported_and_is_restor
     monkeypatch.setattr(outputs, "save_map", lambda *a, **kw: (seen.append(blas_threads()), saving(*a, **kw))[1])
     write_outputs(run, tmp_path, render=False)
     assert seen == [[1] * len(before)] and blas_threads() == before
-    from fusion import integrate
     fusing = integrate.integrate_frame
     monkeypatch.setattr(integrate, "integrate_frame", lambda *a: (seen.append(blas_threads()), fusing(*a))[1])
     f = seq.frames[0]
