@@ -7,8 +7,9 @@ Discovery", RA-L 2019) in spirit: every voxel carries a segment id and a confide
 given the segment most of its already-labelled voxels carry when that is at least ``MATCH_SHARE`` of them,
 else a new segment; a mask that covers ``MERGE_SHARE`` of the voxels in view of both its segment and a
 second one votes for merging the two, and ``MERGE_VOTES`` votes merge them (a union-find ``parent`` table,
-so no voxel is rewritten). Each voxel's label then follows ``fuse_label``: the same id raises its confidence, another
-lowers it, and at zero the voxel takes the new id.
+so no voxel is rewritten) if vision sees the two as one class (``looks_alike``). Each voxel's label then
+follows ``fuse_label``: the same id raises its confidence, another lowers it, and at zero the voxel takes the
+new id.
 
 Touch: each drag is a record (its segment, the class vision sees at the contact, contact point, radius and
 per-class log evidence, from ``inference.touch``). A touched surface is a segment's voxels that vision sees
@@ -21,6 +22,7 @@ for ``fusion.query``, the probe and the summary.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -60,6 +62,17 @@ def surface_key(segment: np.ndarray, look: np.ndarray) -> np.ndarray:
     return np.where(segment > 0, segment * LOOKS + np.asarray(look, dtype=np.int64), 0)
 
 
+def looks_alike(tally: np.ndarray) -> bool:
+    """Whether two segments that masks vote to merge look like one class: ``tally`` (2, k) counts the classes
+    vision sees (each voxel's most likely one) at the voxels of each segment in view in the frames that voted;
+    their most common classes must be one. Touch takes a segment to share one material, and a mask model
+    that misses an object in a few frames gives its voxels to the mask of what it stands on, whose votes would
+    otherwise merge the object into it (half the ice objects seen as flooring on development maps, each then
+    left with one of its floor's three drags). Summed over the voting frames, not per frame: a frame that
+    sees a sliver of a segment (one voxel, or the rim where the floor's look bleeds onto it) says little."""
+    return bool(tally[0].argmax() == tally[1].argmax())
+
+
 def fuse_label(stored: np.ndarray, confidence: np.ndarray, new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The label-fusion rule per voxel: (id, confidence) after a frame labels it ``new``. The same id (or
     none yet) raises the confidence by one (up to ``MAX_CONFIDENCE``); another lowers it by one, and where it
@@ -78,6 +91,8 @@ class Segments:
         self.k = k
         self.parent = np.zeros(1, dtype=np.int64)
         self.votes: dict[tuple[int, int], int] = {}
+        self.vote_looks: dict[tuple[int, int], np.ndarray] = {}
+        """Per pair voted for: (2, k) classes vision saw at each segment's voxels in the voting frames."""
         self.drag_segment = np.zeros(0, dtype=np.int64)
         self.drag_look = np.zeros(0, dtype=np.int64)
         self.drag_point = np.zeros((0, 3))
@@ -114,9 +129,12 @@ class Segments:
 
     # -- association ---------------------------------------------------------------------------------------
 
-    def associate(self, instance: np.ndarray, segment: np.ndarray) -> dict[int, int]:
+    def associate(self, instance: np.ndarray, segment: np.ndarray,
+                  look: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[int, int]:
         """Frame instance id -> segment id, for voxels' frame instances (n,) and their current root
-        segments (n,; 0 = none); new segments are allocated and merge votes counted."""
+        segments (n,; 0 = none); new segments are allocated and merge votes counted. ``look(i)``: the class
+        vision sees at the voxels of indices ``i``, asked for those of the two segments of a vote; without
+        it, looks are not compared."""
         out: dict[int, int] = {}
         ids, total = np.unique(instance, return_counts=True)
         labelled = segment > 0
@@ -137,7 +155,13 @@ class Segments:
                     if c >= MERGE_SHARE * in_view[s]:
                         key = (min(best, s), max(best, s))
                         self.votes[key] = self.votes.get(key, 0) + 1
-                        if self.votes[key] >= MERGE_VOTES:
+                        if look is not None:
+                            tally = self.vote_looks.setdefault(key, np.zeros((2, self.k), dtype=np.int64))
+                            for side, seg_id in enumerate(key):
+                                seen_as = look(np.flatnonzero(segment == seg_id))
+                                tally[side] += np.bincount(seen_as, minlength=self.k)
+                        alike = look is None or looks_alike(self.vote_looks[key])
+                        if self.votes[key] >= MERGE_VOTES and alike:
                             self.merge(*key)
             elif n >= MIN_VOXELS:
                 out[m] = int(self.new_ids(1)[0])
@@ -221,8 +245,10 @@ class Segments:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         votes = np.array([[a, b, n] for (a, b), n in self.votes.items()], dtype=np.int64).reshape(-1, 3)
-        return {"seg_parent": self.parent, "seg_votes": votes, "drag_segment": self.drag_segment,
-                "drag_look": self.drag_look,
+        none = np.zeros((2, self.k), dtype=np.int64)
+        looks = np.array([self.vote_looks.get(key, none) for key in self.votes], dtype=np.int64)
+        return {"seg_parent": self.parent, "seg_votes": votes, "seg_vote_looks": looks.reshape(-1, 2, self.k),
+                "drag_segment": self.drag_segment, "drag_look": self.drag_look,
                 "drag_point": self.drag_point, "drag_radius": self.drag_radius, "drag_log_z": self.drag_log_z,
                 "drag_prior": self.drag_prior}
 
@@ -231,6 +257,9 @@ class Segments:
         s = cls(k)
         s.parent = np.asarray(arrays["seg_parent"], dtype=np.int64)
         s.votes = {(int(a), int(b)): int(n) for a, b, n in np.asarray(arrays["seg_votes"]).reshape(-1, 3)}
+        looks = arrays.get("seg_vote_looks")  # maps before it: looks not compared for their pairs
+        if looks is not None:
+            s.vote_looks = {key: np.array(t, dtype=np.int64) for key, t in zip(s.votes, np.asarray(looks))}
         s.drag_segment = np.asarray(arrays["drag_segment"], dtype=np.int64)
         s.drag_look = np.asarray(arrays["drag_look"], dtype=np.int64)
         s.drag_point = np.asarray(arrays["drag_point"], dtype=np.float64).reshape(-1, 3)
@@ -268,12 +297,13 @@ def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray, comp
 
         segment = smap.attribute_view("segment")
         current = kernels.segment_roots(segment, vrow, table.parent)
-        return kernels.fuse_segment_labels(segment, vrow, current, vinst,
-                                           _lookup(table.associate(vinst, current), vinst),
+        beta = smap.attribute_view("beta")
+        mapping = table.associate(vinst, current, lambda i: beta[vrow[i]].argmax(axis=1))
+        return kernels.fuse_segment_labels(segment, vrow, current, vinst, _lookup(mapping, vinst),
                                            np.float32(MAX_CONFIDENCE))
     stored = smap.read_attribute("segment", vrow)
     current = table.resolve(stored[:, 0].astype(np.int64))
-    new = _lookup(table.associate(vinst, current), vinst)[vinst]
+    new = _lookup(table.associate(vinst, current, lambda i: smap.read_beta(vrow[i])[0].argmax(axis=1)), vinst)[vinst]
     ok = new > 0
     ids, conf = fuse_label(current[ok], stored[ok, 1], new[ok])
     smap.write_attribute("segment", vrow[ok], np.stack([ids, conf], axis=1).astype(np.float32))

@@ -16,6 +16,8 @@ Contents (format ``touchmap-map``, version ``FORMAT_VERSION``; versions 2 and 3 
 - with the sparse layout, its table: ``ng_keys`` (m, 3) int32 and ``ng_a``, ``ng_kappa``, ``ng_b``,
   ``ng_gamma`` (m, k) float32;
 - the segment table and the drag records (``SEGMENT_ARRAYS``; the voxels' ids are the ``segment`` attribute);
+  optional ``seg_vote_looks`` (v, 2, k) int64, the looks tallied for each pair of ``seg_votes``
+  (``fusion.segments.looks_alike``; a file without it loads with none);
 - ``cameras`` (c, 4, 4) float64: the camera-to-world pose of each integrated frame (``SemanticMap.cameras``),
   which pictures of the map look from. Optional: a file without it loads with no cameras.
 
@@ -232,6 +234,8 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
                 _expect(members, name, dtype, tuple(k if e == "k" else e for e in shape), where)
             if "cameras" in members:
                 _expect(members, "cameras", "<f8", (None, 4, 4), where)
+            if "seg_vote_looks" in members:
+                _expect(members, "seg_vote_looks", "<i8", (members["seg_votes"][1][0], 2, k), where)
             smap = SemanticMap(library, preset, block_count=max(n, DEFAULT_BLOCK_COUNT), device=device,
                                **settings.to_dict())
             _fill(smap, npz, masks, sparse, where, meta["version"])
@@ -331,6 +335,8 @@ def _fill(smap: SemanticMap, npz: Any, masks: dict[str, np.ndarray], sparse: boo
 def _segments(npz: Any, k: int, where: str) -> Segments:
     """The segment table, checked: parents point at earlier or equal ids, drags at known segments."""
     arrays = {name: npz[name] for name in SEGMENT_ARRAYS}
+    if "seg_vote_looks" in npz:
+        arrays["seg_vote_looks"] = npz["seg_vote_looks"]
     parent = arrays["seg_parent"]
     if len(parent) == 0 or parent[0] != 0 or (parent < 0).any() or (parent > np.arange(len(parent))).any():
         raise InputError(f"{where}: the segment table is damaged")

@@ -750,6 +750,7 @@ def test_a_version_2_map_still_loads(tmp_path):
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(arrays["meta"].tobytes())
     meta["version"] = 2
+    del arrays["seg_vote_looks"]  # newer than version 4
     arrays["weight"] = arrays["weight"].astype(np.float32)
     arrays["color"] = arrays["color"] / np.float32(255 * 255)  # the grid's uint16 RGB x 255 as RGB / 255
     np.savez(tmp_path / "v2.npz", **{**arrays, "meta": np.frombuffer(json.dumps(meta).encode(), np.uint8)})

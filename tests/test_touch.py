@@ -204,6 +204,30 @@ def test_masks_that_keep_covering_two_segments_merge_them():
     assert np.mean(segs == np.bincount(segs).argmax()) >= 0.85  # the rest: the floor's, at the board's rim
 
 
+def test_masks_over_two_segments_that_look_like_different_classes_do_not_merge_them():
+    """A mask model that misses an object in some frames gives its voxels to the mask of the floor it stands
+    on; those masks vote to merge the two. Vision sees the object as another class than the floor, summed over
+    the voting frames (a frame that sees a sliver of the object with the floor's look does not decide)."""
+    from fusion.segments import Segments
+
+    def votes(looks_b: list[tuple[int, int]]) -> Segments:
+        table = Segments(LIB.k)
+        a, b = table.new_ids(2).tolist()
+        for n_b, look_b in looks_b:
+            segment = np.repeat([a, b], [100, n_b])
+            look = np.repeat([3, look_b], [100, n_b])
+            table.associate(np.full(len(segment), 7), segment, lambda i: look[i])
+        return table
+
+    assert votes([(50, 3)] * MERGE_VOTES).resolve(np.array([2]))[0] == 1  # alike: merged
+    assert votes([(50, 5)] * MERGE_VOTES).resolve(np.array([2]))[0] == 2  # another class: kept apart
+    slivers = [(50, 5), (50, 5)] + [(2, 3)] * (MERGE_VOTES - 2)  # then frames that see 2 voxels of its rim
+    table = votes(slivers)
+    assert table.votes[(1, 2)] == MERGE_VOTES and table.resolve(np.array([2]))[0] == 2
+    loaded = Segments.from_arrays(LIB.k, table.to_arrays())
+    assert np.array_equal(loaded.vote_looks[(1, 2)], table.vote_looks[(1, 2)])
+
+
 # -- touch that corrects segments and persists ----------------------------------------------------------------
 
 def camouflaged_board(m: SemanticMap, frames, seq, repeat: int = 1) -> None:
