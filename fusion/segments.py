@@ -67,8 +67,8 @@ def looks_alike(tally: np.ndarray) -> bool:
     vision sees (each voxel's most likely one) at the voxels of each segment in view in the frames that voted;
     their most common classes must be one. Touch takes a segment to share one material, and a mask model
     that misses an object in a few frames gives its voxels to the mask of what it stands on, whose votes would
-    otherwise merge the object into it (half the ice objects seen as flooring on development maps, each then
-    left with one of its floor's three drags). Summed over the voting frames, not per frame: a frame that
+    otherwise merge the object into it (two of ten ice objects seen as flooring on development maps, each
+    then left with one of its floor's three drags). Summed over the voting frames, not per frame: a frame that
     sees a sliver of a segment (one voxel, or the rim where the floor's look bleeds onto it) says little."""
     return bool(tally[0].argmax() == tally[1].argmax())
 
