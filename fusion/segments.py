@@ -257,7 +257,7 @@ class Segments:
         s = cls(k)
         s.parent = np.asarray(arrays["seg_parent"], dtype=np.int64)
         s.votes = {(int(a), int(b)): int(n) for a, b, n in np.asarray(arrays["seg_votes"]).reshape(-1, 3)}
-        looks = arrays.get("seg_vote_looks")  # maps before it: looks not compared for their pairs
+        looks = arrays.get("seg_vote_looks")  # maps saved before it: a pair's looks are tallied from its next vote
         if looks is not None:
             s.vote_looks = {key: np.array(t, dtype=np.int64) for key, t in zip(s.votes, np.asarray(looks))}
         s.drag_segment = np.asarray(arrays["drag_segment"], dtype=np.int64)
