@@ -136,6 +136,7 @@ class Segments:
         vision sees at the voxels of indices ``i``, asked for those of the two segments of a vote; without
         it, looks are not compared."""
         out: dict[int, int] = {}
+        seen_as: dict[int, np.ndarray] = {}  # per segment of a vote: the classes vision sees at its voxels in view
         ids, total = np.unique(instance, return_counts=True)
         labelled = segment > 0
         key, overlap = np.unique(instance[labelled] << 32 | segment[labelled], return_counts=True)
@@ -158,8 +159,10 @@ class Segments:
                         if look is not None:
                             tally = self.vote_looks.setdefault(key, np.zeros((2, self.k), dtype=np.int64))
                             for side, seg_id in enumerate(key):
-                                seen_as = look(np.flatnonzero(segment == seg_id))
-                                tally[side] += np.bincount(seen_as, minlength=self.k)
+                                if seg_id not in seen_as:
+                                    seen_as[seg_id] = np.bincount(look(np.flatnonzero(segment == seg_id)),
+                                                                  minlength=self.k)
+                                tally[side] += seen_as[seg_id]
                         alike = look is None or looks_alike(self.vote_looks[key])
                         if self.votes[key] >= MERGE_VOTES and alike:
                             self.merge(*key)
