@@ -295,18 +295,22 @@ def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray, comp
     if not len(vrow):
         return 0
     table = smap.segments
+
+    def look(i: np.ndarray) -> np.ndarray:
+        """The class vision sees at the voxels ``vrow[i]`` (their most likely one)."""
+        return smap.read_beta(vrow[i])[0].argmax(axis=1)
+
     if compiled:
         from fusion import kernels
 
         segment = smap.attribute_view("segment")
         current = kernels.segment_roots(segment, vrow, table.parent)
-        beta = smap.attribute_view("beta")
-        mapping = table.associate(vinst, current, lambda i: beta[vrow[i]].argmax(axis=1))
-        return kernels.fuse_segment_labels(segment, vrow, current, vinst, _lookup(mapping, vinst),
+        return kernels.fuse_segment_labels(segment, vrow, current, vinst,
+                                           _lookup(table.associate(vinst, current, look), vinst),
                                            np.float32(MAX_CONFIDENCE))
     stored = smap.read_attribute("segment", vrow)
     current = table.resolve(stored[:, 0].astype(np.int64))
-    new = _lookup(table.associate(vinst, current, lambda i: smap.read_beta(vrow[i])[0].argmax(axis=1)), vinst)[vinst]
+    new = _lookup(table.associate(vinst, current, look), vinst)[vinst]
     ok = new > 0
     ids, conf = fuse_label(current[ok], stored[ok, 1], new[ok])
     smap.write_attribute("segment", vrow[ok], np.stack([ids, conf], axis=1).astype(np.float32))

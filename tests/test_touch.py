@@ -228,6 +228,25 @@ def test_masks_over_two_segments_that_look_like_different_classes_do_not_merge_t
     assert np.array_equal(loaded.vote_looks[(1, 2)], table.vote_looks[(1, 2)])
 
 
+def test_a_map_keeps_apart_two_halves_that_look_like_different_classes():
+    """The merge test's board, its x > 0 half labelled rocks in every frame: the whole board's masks vote as
+    before, and the map (through ``fuse_majority``'s looks) does not merge the halves' segments."""
+    seq, frames = board(6 + MERGE_VOTES)
+    wood, rocks = LIB.index("wood"), LIB.index("rocks")
+    board_id = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    m = SemanticMap(LIB, voxel_size=0.02, pixel_stride=1)
+    for i, f in enumerate(frames):
+        inst = f.instances.astype(np.int64)
+        half = (inst == board_id) & (world_x(f, seq.intrinsics) > 0.0)
+        if i < 6:
+            inst[half] = 99
+        labels = f.labels.copy()
+        labels[half & (labels == wood)] = rocks
+        m.integrate(f.depth, f.color, labels, seq.intrinsics, f.pose, instances=inst)
+    assert any(n >= MERGE_VOTES for n in m.segments.votes.values())
+    assert np.array_equal(m.segments.parent, np.arange(len(m.segments.parent)))  # no merge
+
+
 # -- touch that corrects segments and persists ----------------------------------------------------------------
 
 def camouflaged_board(m: SemanticMap, frames, seq, repeat: int = 1) -> None:
