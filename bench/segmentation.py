@@ -10,6 +10,7 @@ scenes that comes out as the material it imitates (what probes then correct).
 """
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,6 +28,8 @@ NAMED_MIOU_TARGET = 0.85
 MATCHED_TARGET = 0.8
 HELDOUT_ROOMS = tuple(f"random-room:{s}" for s in range(90001, 90005))
 """Indoor rooms the models never saw (training draws its rooms from ``scenes.training_frames``)."""
+YOLO_IMGSZ = 640
+"""Input size the YOLOv8-s-seg row is exported at (ultralytics' default; FastSAM's own default is 1024)."""
 
 
 def _seconds(stages: dict[str, Callable[[], object]], rounds: int = 3, calls: int = 7) -> dict[str, float]:
@@ -94,8 +97,9 @@ def _scene_rows(seg: Segmenter) -> list[dict]:
 
 def _real_architecture_rows() -> list[dict]:
     """Speed of the real architectures with random weights, exported as users export them: a SegFormer
-    mit-b0 (transformers' default configuration) with the 57 DMS classes, run at the image's size, and a
-    YOLOv8-s-seg when ultralytics is installed (it is not a project dependency: AGPL)."""
+    mit-b0 (transformers' default configuration) with the 57 DMS classes, run at the image's size, and, when
+    ultralytics is installed (it is not a project dependency: AGPL), a one-class YOLOv8-s-seg at
+    ``YOLO_IMGSZ`` alone and with the SegFormer as the whole ``Segmenter``."""
     import importlib.util
     import tempfile
 
@@ -105,6 +109,7 @@ def _real_architecture_rows() -> list[dict]:
     from transformers import SegformerConfig, SegformerForSemanticSegmentation
 
     from segmentation.dms import DMS_NAMES
+    from segmentation.fastsam import FastSAM
     from segmentation.segformer import SegFormer
     from segmentation.training.export_real import export_segformer
 
@@ -121,10 +126,44 @@ def _real_architecture_rows() -> list[dict]:
             fps = 1.0 / _seconds({"b0": lambda img=img: model(img)}, rounds=2, calls=3)["b0"]
             rows.append({"name": f"SegFormer mit-b0 (random weights) fps {w}x{h}", "value": fps, "unit": "fps",
                          "note": f"{mb:.1f} MB, 57 DMS classes, run at the image's size, upsample and softmax"})
-    if importlib.util.find_spec("ultralytics") is None:
-        rows.append({"name": "YOLOv8-s-seg (random weights)", "value": "skipped", "unit": "",
-                     "note": "ultralytics is not installed (AGPL, not a project dependency)"})
+        if importlib.util.find_spec("ultralytics") is None:
+            rows.append({"name": "YOLOv8-s-seg (random weights)", "value": "skipped", "unit": "",
+                         "note": "ultralytics is not installed (AGPL, not a project dependency)"})
+            return rows
+        yolo = _yolov8s_seg(Path(tmp), YOLO_IMGSZ)
+        mb = yolo.stat().st_size / 2 ** 20
+        masks = FastSAM(yolo, threads=2)
+        pipeline = Segmenter(yolo, Path(tmp) / "b0.onnx", threads=2)
+        for w, h in SIZES:
+            img = make_scene("room", frames=1, width=w, height=h).frames[0].color
+            n = len(masks(img))
+            s = _seconds({"yolo": lambda img=img: masks(img), "both": lambda img=img: pipeline.predict(img)},
+                         rounds=2, calls=3)
+            rows.append({"name": f"YOLOv8-s-seg (random weights) fps {w}x{h}", "value": 1.0 / s["yolo"],
+                         "unit": "fps", "note": f"{mb:.1f} MB, one class (FastSAM-s's architecture), input "
+                                                f"{YOLO_IMGSZ}x{YOLO_IMGSZ}, {n} masks (with random weights every "
+                                                "anchor scores alike, under the threshold: this is the network's "
+                                                "time; decoding a trained model's masks adds what the bundled "
+                                                "model's rows show)"})
+            rows.append({"name": f"YOLOv8-s-seg + SegFormer mit-b0 pipeline fps {w}x{h}", "value": 1.0 / s["both"],
+                         "unit": "fps", "note": "both real architectures and mask averaging, through Segmenter"})
     return rows
+
+
+def _yolov8s_seg(tmp: Path, imgsz: int) -> Path:
+    """A YOLOv8-s-seg with one class and random weights (FastSAM-s's architecture), exported by ultralytics'
+    own exporter as ``export_real.export_fastsam`` exports a checkpoint; nothing is downloaded."""
+    from ultralytics import YOLO  # AGPL-3.0; only when the user has installed it
+    from ultralytics.nn.tasks import yaml_model_load
+    from ultralytics.utils import YAML
+
+    from segmentation.training.onnx_export import OPSET
+
+    cfg = {**yaml_model_load("yolov8s-seg.yaml"), "nc": 1}
+    path = tmp / "yolov8s-seg.yaml"  # the scale ("s") is read from the file's name
+    YAML.save(path, cfg)
+    written = YOLO(str(path)).export(format="onnx", imgsz=imgsz, opset=OPSET, simplify=False)
+    return Path(shutil.move(written, tmp / "yolov8s-seg.onnx"))  # a model built from a config exports to the cwd
 
 
 def run() -> list[dict]:
