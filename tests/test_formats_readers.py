@@ -355,18 +355,8 @@ BREAKS: dict[str, tuple[str, Callable[[Path], object], str]] = {
     "redwood depth size differs": ("redwood", lambda f: [_imwrite(p, np.zeros((60, 80), np.uint16))
                                                          for p in (f / "depth").iterdir()],
                                    "registered at the same size"),
-    "tum 8-bit depth": ("tum", lambda f: _imwrite(f / "depth" / TUM_IMG, np.zeros((H, W), np.uint8)),
-                        "depth images must be 16-bit grey"),
-    "redwood RGB depth": ("redwood", lambda f: _imwrite(f / "depth/00002.png", np.zeros((H, W, 3), np.uint8)),
-                          "depth images must be 16-bit grey"),
-    "tum float depth": ("tum", _float_depth, "depth images must be 16-bit grey PNG files"),
     "redwood float depth file": ("redwood", lambda f: _imwrite(f / "depth/00003.tiff", np.ones((H, W), np.float32)),
                                  "depth/ must hold only .png images"),
-    "tum grey colour": ("tum", lambda f: _imwrite(f / "rgb" / TUM_IMG, np.zeros((H, W), np.uint8)),
-                        "colour images must be 8-bit RGB"),
-    "redwood not a png": ("redwood", lambda f: (f / "color/00001.png").write_bytes(b"GIF89a" + bytes(40)),
-                          "not a PNG file"),
-    "scannet not a jpeg": ("scannet", lambda f: (f / "color/0.jpg").write_bytes(b"hello"), "not a JPEG file"),
     # poses
     "redwood bad log": ("redwood", lambda f: _log_row(f, 0, 0, "1 0 0"), "line 2: expected 4 numbers"),
     "redwood fewer poses": ("redwood", _fewer_poses, "2 poses but"),
@@ -399,6 +389,43 @@ BREAKS: dict[str, tuple[str, Callable[[Path], object], str]] = {
                           "line 4: 'soon' is not a timestamp"),
     "tum three fields": ("tum", lambda f: _set_line(f / "rgb.txt", 1, "0.1 rgb/a b.png"), "expected 'timestamp path'"),
 }
+
+
+FRAME_BREAKS: dict[str, tuple[str, Callable[[Path], object], str]] = {
+    "tum 8-bit depth": ("tum", lambda f: _imwrite(f / "depth" / TUM_IMG, np.zeros((H, W), np.uint8)),
+                        "depth images must be 16-bit grey"),
+    "redwood RGB depth": ("redwood", lambda f: _imwrite(f / "depth/00002.png", np.zeros((H, W, 3), np.uint8)),
+                          "depth images must be 16-bit grey"),
+    "tum float depth": ("tum", _float_depth, "depth images must be 16-bit grey PNG files"),
+    "tum grey colour": ("tum", lambda f: _imwrite(f / "rgb" / TUM_IMG, np.zeros((H, W), np.uint8)),
+                        "colour images must be 8-bit RGB"),
+    "redwood not a png": ("redwood", lambda f: (f / "color/00001.png").write_bytes(b"GIF89a" + bytes(40)),
+                          "not a PNG file"),
+    "scannet not a jpeg": ("scannet", lambda f: (f / "color/0.jpg").write_bytes(b"hello"), "not a JPEG file"),
+}
+"""One image that is not what its folder holds: its frame is left out with the reason, the rest is read."""
+
+
+@pytest.mark.parametrize("case", sorted(FRAME_BREAKS))
+def test_an_image_of_the_wrong_kind_leaves_only_its_frame_out(case: str, request: pytest.FixtureRequest,
+                                                               tmp_path: Path) -> None:
+    base, breaker, message = FRAME_BREAKS[case]
+    clean, _ = read_any(request.getfixturevalue(base))
+    dst = _copy(request.getfixturevalue(base), tmp_path)
+    breaker(dst)
+    seq, _ = read_any(dst)
+    reasons = [s.reason for s in read_report(seq).skipped][len(read_report(clean).skipped):]
+    assert len(seq.frames) == len(clean.frames) - 1 and len(reasons) == 1 and message in reasons[0], reasons
+
+
+def test_most_images_of_the_wrong_kind_fail_the_read(tum: Path, tmp_path: Path) -> None:
+    """Not a bad frame but a folder of the wrong kind of image: one error line naming the first."""
+    dst = _copy(tum, tmp_path)
+    for p in sorted((dst / "depth").iterdir())[1:]:
+        _imwrite(p, np.zeros((H, W), np.uint8))
+    with pytest.raises(InputError, match="depth images must be 16-bit grey") as e:
+        read_any(dst)
+    assert str(e.value).startswith(str(dst)) and "\n" not in str(e.value)
 
 
 @pytest.mark.parametrize("case", sorted(BREAKS))

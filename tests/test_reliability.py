@@ -65,10 +65,11 @@ CASES = {
     "unknown format": (lambda s: [shutil.rmtree(s), s.mkdir(), (s / "notes.txt").write_text("hi")], "unknown sequence layout"),
     "color without depth": (lambda s: shutil.rmtree(s / "depth"), "depth"),
     "depth without color": (lambda s: shutil.rmtree(s / "color"), "color"),
-    "8-bit depth": (lambda s: cv2.imwrite(str(s / "depth" / "000002.png"), np.zeros((120, 160), np.uint8)), "8-bit"),
-    "colour image as depth": (lambda s: cv2.imwrite(str(s / "depth" / "000002.png"),
-                                                    np.zeros((120, 160, 3), np.uint16)), "depth"),
-    "not an image": (lambda s: (s / "color" / "000001.png").write_text("hello"), "png"),
+    "depth images 8-bit": (lambda s: [cv2.imwrite(str(p), np.zeros((120, 160), np.uint8))
+                                      for p in (s / "depth").iterdir()], "8-bit"),
+    "colour images as depth": (lambda s: [cv2.imwrite(str(p), np.zeros((120, 160, 3), np.uint16))
+                                          for p in sorted((s / "depth").iterdir())[1:]], "depth"),
+    "not images": (lambda s: [p.write_text("hello") for p in (s / "color").iterdir()], "png"),
     "every pose NaN": (lambda s: (s / "poses.txt").write_text("\n".join(
         " ".join(l.split()[:4] + ["nan"] + l.split()[5:]) for l in _pose_lines(s))), "every one of"),
     "fewer poses than frames": (lambda s: (s / "poses.txt").write_text("\n".join(_pose_lines(s)[:-2])), "poses"),
@@ -114,6 +115,12 @@ ONE_FRAME_CASES = {
     "a pose that is not a rotation": (lambda s: (s / "poses.txt").write_text("\n".join(
         l if i != 2 else " ".join(l.split()[:4] + ["0.9", "0.9", "0.9", "0.9"]) for i, l in
         enumerate(_pose_lines(s)))), 1, "quaternion"),
+    "an 8-bit depth image": (lambda s: cv2.imwrite(str(s / "depth" / "000002.png"), np.zeros((120, 160), np.uint8)),
+                             2, "8-bit"),
+    "a colour image as depth": (lambda s: cv2.imwrite(str(s / "depth" / "000002.png"),
+                                                      np.zeros((120, 160, 3), np.uint16)), 2, "depth images must"),
+    "a file that is not an image": (lambda s: (s / "color" / "000001.png").write_text("hello"), 1, "not a png"),
+    "an empty file, cut off mid-write": (lambda s: (s / "color" / "000004.png").write_bytes(b""), 4, "not a png"),
     "a label index outside the library": (lambda s: cv2.imwrite(str(s / "labels" / "000005.png"),
                                                                 np.full((120, 160), 200, np.uint8)), 5, "not an index"),
 }

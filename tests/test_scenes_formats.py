@@ -109,11 +109,6 @@ BREAKS = {
     "missing color image": (lambda f: (f / "color/000001.png").unlink(), "missing 000001.png"),
     "missing depth folder": (lambda f: shutil.rmtree(f / "depth"), "depth: missing"),
     "odd file": (lambda f: (f / "color/frame.jpg").write_bytes(b"x"), "frame.jpg: unexpected file"),
-    "8-bit depth": (lambda f: cv2.imwrite(str(f / "depth/000002.png"), np.zeros((60, 80), np.uint8)),
-                    "depth images must be 16-bit"),
-    "grey colour": (lambda f: cv2.imwrite(str(f / "color/000000.png"), np.zeros((60, 80), np.uint8)),
-                    "color images must be 8-bit RGB"),
-    "not a png": (lambda f: (f / "instances/000001.png").write_bytes(b"GIF89a" + bytes(40)), "not a PNG file"),
     "labels without materials": (lambda f: (f / "materials.json").unlink(), "need"),
     "bad materials": (lambda f: (f / "materials.json").write_text('["a", 3]'), "list of material names"),
     "bad probe": (lambda f: (f / "probes.json").write_text('[{"point": [0, 0], "friction": 0.5}]'),
@@ -132,6 +127,41 @@ def test_reader_rejects_bad_folders(written, tmp_path: Path, case: str) -> None:
         read_sequence(dst)
     assert message in str(e.value), str(e.value)
     assert str(dst) in str(e.value), "the message names the file"
+
+
+FRAME_BREAKS = {
+    "8-bit depth": (lambda f: cv2.imwrite(str(f / "depth/000002.png"), np.zeros((60, 80), np.uint8)), 2,
+                    "depth images must be 16-bit"),
+    "grey colour": (lambda f: cv2.imwrite(str(f / "color/000000.png"), np.zeros((60, 80), np.uint8)), 0,
+                    "color images must be 8-bit RGB"),
+    "not a png": (lambda f: (f / "instances/000001.png").write_bytes(b"GIF89a" + bytes(40)), 1, "not a PNG file"),
+    "empty file": (lambda f: (f / "color/000002.png").write_bytes(b""), 2, "not a PNG file"),
+}
+"""One image that is not what its folder holds (a recording cut off mid-write leaves an empty file): (breaker,
+frame, reason)."""
+
+
+@pytest.mark.parametrize("case", sorted(FRAME_BREAKS))
+def test_an_image_of_the_wrong_kind_leaves_only_its_frame_out(written, tmp_path: Path, case: str) -> None:
+    _, folder = written
+    dst = _copy(folder, tmp_path)
+    breaker, frame, message = FRAME_BREAKS[case]
+    breaker(dst)
+    seq = read_sequence(dst)
+    with pytest.raises(FrameError, match=message):
+        seq.frames[frame]
+    for i in set(range(len(seq.frames))) - {frame}:
+        seq.frames[i]
+
+
+def test_most_images_of_the_wrong_kind_fail_the_read(written, tmp_path: Path) -> None:
+    """Not a bad frame but a folder of the wrong kind of image: one error naming the first."""
+    _, folder = written
+    dst = _copy(folder, tmp_path)
+    for i in (1, 2):
+        cv2.imwrite(str(dst / f"depth/00000{i}.png"), np.zeros((60, 80), np.uint8))
+    with pytest.raises(InputError, match="depth/000001.png: .*depth images must be 16-bit"):
+        read_sequence(dst)
 
 
 def test_reader_rejects_at_frame_load(written, tmp_path: Path) -> None:

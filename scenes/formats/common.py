@@ -229,14 +229,29 @@ def depth_info(path: Path) -> ImageInfo:
 def common_size(paths: SequenceABC[Path],
                 info: Callable[[Path], ImageInfo | PngHeader]) -> tuple[tuple[int, int], dict[int, str]]:
     """((width, height) that most of ``paths`` (not empty) have, the earliest such size on a tie;
-    {index: reason} for the images of another size, whose frames are to be left out). Each header is checked
-    by ``info``."""
-    sizes = np.array([(h.width, h.height) for h in map(info, paths)], dtype=np.int64).reshape(-1, 2)
-    values, first, counts = np.unique(sizes, axis=0, return_index=True, return_counts=True)
+    {index: reason} for the images whose frames are to be left out). Each header is checked by ``info``: an
+    image it rejects (not an image, a truncated or empty file, not of the kind its folder holds) leaves its
+    frame out, as one of another size does, unless most of them are rejected: the first rejection is then the
+    whole input's ``InputError`` (a folder of the wrong kind of image, not a bad frame)."""
+    sizes = np.full((len(paths), 2), -1, dtype=np.int64)
+    rejected: dict[int, InputError] = {}
+    for i, path in enumerate(paths):
+        try:
+            h = info(path)
+        except InputError as e:
+            rejected[i] = e
+            continue
+        sizes[i] = h.width, h.height
+    if 2 * len(rejected) > len(paths):
+        raise next(iter(rejected.values()))
+    good = np.setdiff1d(np.arange(len(paths)), np.fromiter(rejected, dtype=np.int64, count=len(rejected)))
+    values, first, counts = np.unique(sizes[good], axis=0, return_index=True, return_counts=True)
     w, h = values[np.lexsort((first, -counts))[0]]
-    odd = np.flatnonzero((sizes != (w, h)).any(axis=1))
-    return (int(w), int(h)), {int(i): f"{paths[i]}: is {sizes[i, 0]}x{sizes[i, 1]} but most images of the "
-                                      f"sequence are {w}x{h}; this frame is left out" for i in odd}
+    odd = good[(sizes[good] != (w, h)).any(axis=1)]
+    faults = {int(i): f"{paths[i]}: is {sizes[i, 0]}x{sizes[i, 1]} but most images of the sequence are {w}x{h}; "
+                      "this frame is left out" for i in odd}
+    faults.update({i: f"{e}; this frame is left out" for i, e in rejected.items()})
+    return (int(w), int(h)), dict(sorted(faults.items()))
 
 
 def matched_size(colors: SequenceABC[Path], depths: SequenceABC[Path]) -> tuple[tuple[int, int], dict[int, str]]:
