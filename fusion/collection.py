@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from inference.errors import InputError
+from scenes.formats.files import USER_TEXT
 from scenes.formats.rosbag import is_rosbag
 
 
@@ -44,7 +45,7 @@ def _children(folder: Path) -> list[Path]:
 
 def _list_file(path: Path) -> list[Path]:
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding=USER_TEXT).splitlines()
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text file listing recordings (nor a .bag)") from None
     items = [line.strip() for line in lines]

@@ -177,7 +177,7 @@ def load_library(path: str | Path) -> MaterialLibrary:
     """Read a library JSON file (see the README for its fields)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) is dropped
     except FileNotFoundError:
         raise InputError(f"{p}: library file not found") from None
     except (OSError, UnicodeDecodeError) as e:

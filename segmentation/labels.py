@@ -116,7 +116,7 @@ def label_map_from(spec: str | Path, library: MaterialLibrary) -> LabelMap:
         return dms_label_map(library)
     p = Path(spec)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) is dropped
     except FileNotFoundError:
         raise InputError(f"{p}: label map file not found (a label map is 'dms' or {LABEL_MAP_FORMAT})") from None
     except (OSError, UnicodeDecodeError) as e:

@@ -51,6 +51,8 @@ def test_a_collection_is_folders_of_recordings_list_files_or_recordings_each_onc
     (tmp_path / "list.txt").write_text("# the same two, and one missing\ncol/a\n\ncol/b\n")
     got = find_recordings([tmp_path / "col", tmp_path / "list.txt"])
     assert [(r.name, r.path) for r in got] == [(n, str(tmp_path / "col" / n)) for n in ("a", "b")]
+    (tmp_path / "list.txt").write_bytes(b"\xef\xbb\xbfcol/a\r\ncol/b\r\n")  # saved by a Windows editor
+    assert [r.name for r in find_recordings([tmp_path / "list.txt"])] == ["a", "b"]
     (tmp_path / "list.txt").write_text("col/a\ncol/missing\n")
     with pytest.raises(InputError, match=r"col/missing: no such recording.*\(listed in .*list.txt\)"):
         find_recordings([tmp_path / "list.txt"])

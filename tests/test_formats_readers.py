@@ -228,6 +228,17 @@ def test_interpolate_poses() -> None:
     assert np.allclose(poses[3], pose(20, 2)) and np.isnan(poses[2]).all()
 
 
+def test_index_and_json_files_saved_by_a_windows_editor_read_the_same(tum: Path, tmp_path: Path) -> None:
+    """A byte-order mark before the text and CRLF line ends, as Windows editors save them."""
+    dst = _copy(tum, tmp_path)
+    for name in ("rgb.txt", "depth.txt", "groundtruth.txt", "intrinsics.json"):
+        text = (dst / name).read_text()
+        (dst / name).write_bytes(b"\xef\xbb\xbf" + text.replace("\n", "\r\n").encode())
+    clean, edited = read_tum(tum), read_tum(dst)
+    assert len(edited.frames) == len(clean.frames) and np.array_equal(edited.poses, clean.poses)
+    assert edited.intrinsics == clean.intrinsics
+
+
 def test_tum_leaves_out_unmatched_frames(tum: Path, canonical: Path, tmp_path: Path) -> None:
     dst = _copy(tum, tmp_path)
     _drop_line(dst / "depth.txt", 1)

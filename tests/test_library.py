@@ -79,6 +79,8 @@ def test_user_library_file_round_trips(tmp_path):
     p = tmp_path / "lib.json"
     p.write_text(json.dumps(_good()))
     assert load_library(p) == default_library()
+    p.write_bytes(b"\xef\xbb\xbf" + json.dumps(_good()).encode())  # saved by a Windows editor: a byte-order mark
+    assert load_library(p) == default_library()
 
 
 def test_library_file_not_json_or_missing(tmp_path):

@@ -76,6 +76,8 @@ def test_label_map_file_lists_a_name_per_class(tmp_path: Path) -> None:
     lm = label_map_from(write_json(tmp_path / "m.json", ["Wood", None, "sponge", "glass", "ICE", "Soil/mud"]), LIB)
     assert lm.targets == (LIB.index("wood"), -1, LIB.index("soft_rubber"), -1, LIB.index("ice"), -1)
     assert label_map_from("DMS", LIB).targets == dms_label_map(LIB).targets
+    (tmp_path / "bom.json").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "m.json").read_bytes())  # a Windows editor's
+    assert label_map_from(tmp_path / "bom.json", LIB).targets == lm.targets
 
 
 @pytest.mark.parametrize("content,message", [

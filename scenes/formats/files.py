@@ -177,10 +177,16 @@ def decode_bytes(data: bytes, where: str) -> np.ndarray:
     return img
 
 
+USER_TEXT = "utf-8-sig"
+"""How the text files users give (indexes, poses, JSON) are decoded: UTF-8, after a byte-order mark if one
+leads the file (as Windows editors write)."""
+
+
 def read_text(path: Path) -> str:
-    """A UTF-8 text file's contents; a missing or unreadable file raises ``InputError`` naming it."""
+    """A UTF-8 text file's contents (a leading byte-order mark dropped); a missing or unreadable file raises
+    ``InputError`` naming it."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        return Path(path).read_text(encoding=USER_TEXT)
     except FileNotFoundError:
         raise InputError(f"{path}: missing") from None
     except (OSError, UnicodeDecodeError) as e:
