@@ -93,14 +93,16 @@ class MapRun:
 
     def frame_pose(self, frame: int) -> np.ndarray:
         """The camera pose of ``frame`` in the map's coordinates: tracked, or the recording's own."""
+        why = next((f" ({s['reason']})" for s in self.skipped if s["frame"] == frame), "")
         if self.tracked:
             if frame not in self.trajectory:
-                raise InputError(f"frame {frame} was skipped, so tracking gave it no pose; use a frame that was "
-                                 "used, or a point or ray")
+                raise InputError(f"frame {frame} was skipped{why}, so tracking gave it no pose; use a frame that "
+                                 "was used, or a point or ray")
             return self.trajectory[frame]
         pose = np.asarray(self.sequence.poses[frame])
         if not np.isfinite(pose).all():
-            raise InputError(f"frame {frame} has no camera pose to place a pixel in the map")
+            raise InputError(f"frame {frame} has no camera pose to place a pixel in the map"
+                             + (f": it was skipped{why}" if why else ""))
         return pose
 
     def probe(self, spec: dict) -> ProbeResult:

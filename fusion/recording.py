@@ -159,7 +159,11 @@ def map_recording(seq: str | Path, out: str | Path, options: RecordingOptions | 
                            threads=o.threads, progress=progress, checkpoint=out, checkpoint_every=o.checkpoint_every,
                            resume=resume, source=describe_source(seq, fmt, sequence), **o.map_overrides())
         for spec in probes:
-            run.probe(spec)
+            try:
+                run.probe(spec)
+            except InputError as e:  # placed by a frame that was skipped: left out as its frame was
+                run.probes.append({"probe": len(run.probes), "hit": False, "reason": str(e)})
+                run.warnings.append(f"{e}; the probe is left out")
         out.mkdir(exist_ok=True)
         for w in run.warnings:
             warn(f"warning: {w}")

@@ -106,6 +106,21 @@ def test_bad_frames_are_skipped_and_counted(seq, tmp_path):
     assert "depth" in skipped[0]["reason"] and "000007.png" in skipped[1]["reason"]
 
 
+def test_a_probe_placed_by_a_skipped_frame_is_left_out_and_the_others_applied(seq, tmp_path, capsys):
+    """A pixel probe needs its frame's pose; when that frame is skipped the probe goes with it (reported, with
+    the frame's reason, and warned of), and the run and its other probes go on."""
+    (seq / "color" / "000004.png").write_bytes(b"")  # a recording cut off mid-write
+    probes = tmp_path / "probes.json"
+    _write_json(probes, [{"pixel": [80, 60], "frame": 3, "friction": [0.6] * 5},
+                         {"pixel": [80, 60], "frame": 4, "friction": [0.6] * 5}])
+    out = tmp_path / "out"
+    assert app.main([str(a) for a in process(seq, out, "--probes", probes)]) == 0
+    reports = json.loads((out / "summary.json").read_text())["probes"]
+    assert [r["hit"] for r in reports] == [True, False]
+    assert "frame 4" in reports[1]["reason"] and "000004.png" in reports[1]["reason"]
+    assert "the probe is left out" in capsys.readouterr().err
+
+
 ONE_FRAME_CASES = {
     "an image of another size": (lambda s: cv2.imwrite(str(s / "color" / "000003.png"),
                                                        np.zeros((60, 80, 3), np.uint8)), 3, "80x60"),
