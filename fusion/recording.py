@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from inference.errors import InputError
 from fusion.pipeline import CHECKPOINT_EVERY
 
@@ -162,7 +164,8 @@ def map_recording(seq: str | Path, out: str | Path, options: RecordingOptions | 
             try:
                 run.probe(spec)
             except InputError as e:  # placed by a frame that was skipped: left out as its frame was
-                run.probes.append({"probe": len(run.probes), "hit": False, "reason": str(e)})
+                run.probes.append({"probe": len(run.probes), "hit": False, "samples": int(np.size(spec["friction"])),
+                                   "reason": str(e)})
                 run.warnings.append(f"{e}; the probe is left out")
         out.mkdir(exist_ok=True)
         for w in run.warnings:

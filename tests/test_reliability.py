@@ -116,7 +116,7 @@ def test_a_probe_placed_by_a_skipped_frame_is_left_out_and_the_others_applied(se
     out = tmp_path / "out"
     assert app.main([str(a) for a in process(seq, out, "--probes", probes)]) == 0
     reports = json.loads((out / "summary.json").read_text())["probes"]
-    assert [r["hit"] for r in reports] == [True, False]
+    assert [r["hit"] for r in reports] == [True, False] and reports[1]["samples"] == 5
     assert "frame 4" in reports[1]["reason"] and "000004.png" in reports[1]["reason"]
     assert "the probe is left out" in capsys.readouterr().err
 
