@@ -54,10 +54,22 @@ class QueryResult:
     """(n,) the map segment of the nearest of the point's 8 voxels that has one (0: none has)."""
 
 
+FAR_VOXELS = 2.0 ** 40
+"""Points are taken at most this many voxels from the origin (no map reaches that far; float64 and int64 voxel
+coordinates stay exact there)."""
+
+
+def in_reach(smap: "SemanticMap", points: np.ndarray) -> np.ndarray:
+    """``points`` (n, 3) metres, each coordinate clamped to ``FAR_VOXELS`` voxels: a point farther out (say
+    1e30) has unallocated corners like any far point, instead of overflowing the voxel arithmetic."""
+    reach = FAR_VOXELS * smap.settings.voxel_size
+    return np.clip(points, -reach, reach)
+
+
 def cells(smap: "SemanticMap", points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For points (n, 3): corner voxel coordinates (n, 8, 3), their flat indices (n, 8) (-1 = not
-    allocated) and per-axis trilinear factors (n, 8, 3), whose product over the last axis is the weight."""
-    g = points / smap.settings.voxel_size
+    """For points (n, 3) (``in_reach``): corner voxel coordinates (n, 8, 3), their flat indices (n, 8) (-1 =
+    not allocated) and per-axis trilinear factors (n, 8, 3), whose product over the last axis is the weight."""
+    g = in_reach(smap, points) / smap.settings.voxel_size
     base = np.floor(g).astype(np.int64)
     f = (g - base)[:, None, :]
     factors = np.where(CORNERS == 1, f, 1.0 - f)
@@ -241,7 +253,7 @@ def _query_compiled(smap: "SemanticMap", points: np.ndarray, table: tuple) -> Qu
     them (``fusion.kernels.belief_summaries``; on the room mesh's 1.36 M vertices 0.28 -> 0.18 s, most of it
     the entropy's logarithms)."""
     probs, observed, segment = kernels.point_beliefs(
-        points, smap.settings.voxel_size, smap.settings.block_resolution, *table, smap.attribute_view("beta"),
+        in_reach(smap, points), smap.settings.voxel_size, smap.settings.block_resolution, *table, smap.attribute_view("beta"),
         smap.attribute_view("segment"), smap.segments.parent, smap.initial_beta, EVIDENCE_FLOOR)
     a, kappa, b, gamma = (x.astype(np.float64) for x in smap.ng_prior)
     probs, label, conf, ent, mean, std = kernels.belief_summaries(probs, a, predictive_variance(kappa, b, gamma))

@@ -17,7 +17,7 @@ import pytest
 from fusion import MapSettings, SemanticMap, load_map, read_ply, save_map, write_ply
 from fusion.inputs import UNKNOWN_LABEL
 from fusion.mesh import recolor
-from fusion.query import CORNERS
+from fusion.query import CORNERS, query
 from inference.bmm import bmm_update_sequence
 from inference.dirichlet import class_probabilities
 from inference.normal_gamma import friction_mean, friction_variance
@@ -449,6 +449,19 @@ def test_query_fields_are_consistent():
     assert np.all(q.entropy >= 0) and np.all(q.friction_std > 0) and np.all(np.isfinite(q.friction_mean))
     with pytest.raises(InputError):
         m.query(np.zeros((3, 2)))
+
+
+def test_a_point_far_beyond_the_map_is_unobserved_on_either_path():
+    """Coordinates that would overflow the voxel arithmetic (1e30 m) are answered like any far point, by the
+    compiled path and the numpy reference alike."""
+    m = clean_map()
+    points = np.array([[1e30, 0.0, 0.0], [0.0, -1e300, 5.0], [100.0, 0.0, 0.0]])
+    with np.errstate(all="raise"):
+        for compiled in (True, False):
+            q = query(m, points, compiled=compiled)
+            assert not q.observed.any() and (q.segment == 0).all()
+            np.testing.assert_allclose(q.confidence, 1.0 / LIB.k, rtol=1e-5)
+            assert np.isfinite(q.friction_mean).all() and np.isfinite(q.friction_std).all()
 
 
 def test_query_friction_is_the_mixture_of_the_voxels_beliefs():
