@@ -32,6 +32,7 @@ from inference.errors import InputError
 from fusion.inputs import as_camera, as_direction, as_points, as_pose, as_samples, positive
 from fusion.query import sample_tsdf
 from fusion.segments import voxel_segments
+from scenes.formats.probes import MAX_RADIUS
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -84,7 +85,10 @@ def _miss(reason: str, samples: np.ndarray) -> ProbeResult:
 
 
 def _radius(smap: "SemanticMap", contact_radius: float | None) -> float:
-    return smap.settings.contact_radius if contact_radius is None else positive("contact_radius", contact_radius)
+    r = smap.settings.contact_radius if contact_radius is None else positive("contact_radius", contact_radius)
+    if r > MAX_RADIUS:
+        raise InputError(f"contact_radius must be at most {MAX_RADIUS:g} m (a probe's contact), got {r:g}")
+    return r
 
 
 def probe_ray(smap: "SemanticMap", origin: Any, direction: Any, samples: Any,

@@ -420,6 +420,8 @@ def test_probe_input_errors():
         m.probe_ray([0, 0, 1], [0, 0, -1], [np.nan])
     with pytest.raises(InputError, match="non-zero"):
         m.probe_ray([0, 0, 1], [0, 0, 0], 0.5)
+    with pytest.raises(InputError, match="contact_radius must be at most 1 m"):  # not a terabyte of voxel lists
+        m.probe_point([0, 0, 0], 0.5, contact_radius=1e9)
 
 
 def test_dense_and_sparse_layouts_behave_the_same():

@@ -191,7 +191,8 @@ def test_probe_forms() -> None:
            {"ray": [0, 0, 0, 0, 0, 0], "friction": 1}, {"pixel": [1, 1], "frame": 2, "friction": 1},
            {"pixel": [90, 1], "frame": 0, "friction": 1}, {"point": [0, 0, 0], "friction": -1},
            {"point": [0, 0, 0], "friction": []}, {"point": [0, 0, 0], "friction": 1, "radius": 0},
-           {"point": [0, 0, 0], "friction": 1, "raduis": 1}, {"point": [0, 0, 0], "frame": 0, "friction": 1}]
+           {"point": [0, 0, 0], "friction": 1, "raduis": 1}, {"point": [0, 0, 0], "frame": 0, "friction": 1},
+           {"point": [0, 0, 0], "friction": 1, "radius": 1e9}]
     for entry in bad:
         with pytest.raises(InputError, match="p.json: probe 0"):
             parse_probes([entry], "p.json", 2, 80, 60)

@@ -2,7 +2,7 @@
 
 An entry is one of {"point": [x, y, z]}, {"ray": [ox, oy, oz, dx, dy, dz]} or {"pixel": [u, v], "frame": i}
 (world coordinates in metres, pixel coordinates of frame i's image), with "friction": a value or a non-empty
-list of samples, and optionally "radius" (metres, > 0).
+list of samples, and optionally "radius" (metres, > 0 and at most ``MAX_RADIUS``).
 """
 from __future__ import annotations
 
@@ -15,6 +15,9 @@ _LOCATORS = {"point": 3, "ray": 6, "pixel": 2}
 _KEYS = {"point", "ray", "pixel", "frame", "friction", "radius"}
 MAX_FRICTION = 3.0
 """Larger coefficients of friction are not physical for the terrain this maps (the data's maximum is 0.82)."""
+MAX_RADIUS = 1.0
+"""The largest contact radius (m): a probe's contact is fingertip- to hand-sized, and a metre already reaches
+some four million voxels of a 1 cm map."""
 
 
 def _numbers(value: object, n: int, where: str, key: str) -> list[float]:
@@ -67,8 +70,8 @@ def parse_probe(entry: object, where: str, n_frames: int, width: int, height: in
     out["friction"] = _friction(entry["friction"], where)
     if "radius" in entry:
         r = entry["radius"]
-        if not isinstance(r, (int, float)) or isinstance(r, bool) or not math.isfinite(r) or r <= 0:
-            raise InputError(f"{where}: 'radius' must be a number > 0 (metres), got {r!r}")
+        if not isinstance(r, (int, float)) or isinstance(r, bool) or not math.isfinite(r) or not 0 < r <= MAX_RADIUS:
+            raise InputError(f"{where}: 'radius' must be a number > 0 and at most {MAX_RADIUS:g} (metres), got {r!r}")
         out["radius"] = float(r)
     return out
 
