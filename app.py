@@ -376,8 +376,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
                    help="simulate RealSense D435 depth noise (default on)")
     p.add_argument("--frames", type=_positive(int), help="number of frames (default: the scene's)")
-    p.add_argument("--width", type=_positive(int), default=640)
-    p.add_argument("--height", type=_positive(int), default=480)
+    p.add_argument("--width", type=_positive(int), default=640, help="image width in pixels (default 640)")
+    p.add_argument("--height", type=_positive(int), default=480, help="image height in pixels (default 480)")
     p.add_argument("--seed", type=int, default=0)
     progress_flag(p)
 

@@ -353,7 +353,8 @@ def test_training_frames() -> None:
 
 def test_make_scene_rejects_bad_arguments() -> None:
     for kwargs in ({"name": "castle"}, {"name": "random:x"}, {"name": "random-room:-1"}, {"name": "cone", "frames": 0},
-                   {"name": "cone", "width": 0}, {"name": "cone", "seed": -1}):
+                   {"name": "cone", "width": 0}, {"name": "cone", "seed": -1},
+                   {"name": "cone", "width": 100_000, "height": 100_000}):  # not a 112 GiB frame buffer
         with pytest.raises(InputError):
             make_scene(**kwargs)
     with pytest.raises(InputError):

@@ -23,9 +23,16 @@ TRAINING_ROOM_SHARE = 0.5
 """Share of the training scenes that are ``random_room`` rooms (the rest ``random_scene`` ground scenes)."""
 
 
-def _check_int(name: str, value: object, minimum: int) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:
-        raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
+MAX_SIDE = 4096
+"""The largest image side (pixels) a synthetic sequence renders (a 4096x4096 frame's float buffers take
+about 1 GB)."""
+
+
+def _check_int(name: str, value: object, minimum: int, maximum: int | None = None) -> int:
+    if (not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum
+            or (maximum is not None and value > maximum)):
+        bound = f">= {minimum}" if maximum is None else f"{minimum}..{maximum}"
+        raise InputError(f"{name} must be an integer {bound}, got {value!r}")
     return int(value)
 
 
@@ -58,7 +65,7 @@ def make_scene(name: str, *, noise: bool = True, frames: int | None = None, widt
     """
     layout = _layout(name)
     n = layout.default_frames if frames is None else _check_int("frames", frames, 1)
-    intr = d435_intrinsics(_check_int("width", width, 1), _check_int("height", height, 1))
+    intr = d435_intrinsics(_check_int("width", width, 1, MAX_SIDE), _check_int("height", height, 1, MAX_SIDE))
     seed = _check_int("seed", seed, 0)
     scene = SyntheticScene(layout.name, layout.objects, lighting=layout.lighting)
     poses = layout.trajectory(n, seed)
@@ -80,7 +87,7 @@ def training_frames(seed: int, n: int, width: int, height: int) -> Iterator[Fram
     checked at the call; frames are rendered as the iterator is consumed."""
     seed = _check_int("seed", seed, 0)
     n = _check_int("n", n, 0)
-    intr = d435_intrinsics(_check_int("width", width, 1), _check_int("height", height, 1))
+    intr = d435_intrinsics(_check_int("width", width, 1, MAX_SIDE), _check_int("height", height, 1, MAX_SIDE))
     return _training_frames(seed, n, intr)
 
 
