@@ -130,8 +130,10 @@ def _check_reach(cam: Camera, T_wc: np.ndarray, s: "MapSettings") -> None:
                       max(K[1, 2], cam.height - 1 - K[1, 2]) / K[1, 1])
     if np.abs(T_wc[:3, 3]).max() / s.voxel_size + s.depth_max / s.voxel_size * np.hypot(corner, 1.0) \
             >= FLOAT32_EXACT:
-        raise InputError(f"the frame reaches more than {FLOAT32_EXACT:g} voxels from the world origin; move the "
-                         "origin near the scene or use larger voxels")
+        raise InputError(f"the frame reaches more than {FLOAT32_EXACT:g} voxels from the world origin (camera "
+                         f"{np.abs(T_wc[:3, 3]).max():.3g} m from it, depth_max {s.depth_max:g} m, voxels of "
+                         f"{s.voxel_size:g} m); lower depth_max, move the origin near the scene or use larger "
+                         "voxels")
 
 
 NEAR_PERCENTILE = 5.0

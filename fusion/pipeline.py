@@ -44,6 +44,8 @@ DEPTH_WARNING = "depths of frame"
 """How the implausible-depth warning begins (it is given once, and repeated in a no-usable-frame error)."""
 PLAUSIBLE_DEPTH = (0.1, 10.0)
 """Median depths (m) of a frame outside this range are implausible: the depth scale is likely wrong."""
+PLAUSIBLE_VOXEL = (0.001, 0.1)
+"""Voxel sizes (m) of RGB-D maps; one outside this range was likely given in other units than metres."""
 BUNDLED_MODELS_WARNING = ("the bundled segmentation models were trained on synthetic scenes only and mislabel "
                           "real images; pass real exports with --fastsam FILE --segformer FILE (from Python: "
                           "segmenter=segmentation.Segmenter(fastsam, segformer))")
@@ -215,6 +217,9 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     remap = _remap(seq, library, name == "labels")
     if segmenter == "onnx" and not getattr(seq, "synthetic", False):
         run.warnings.append(BUNDLED_MODELS_WARNING)  # a resumed run gets its warnings from the checkpoint
+    if not PLAUSIBLE_VOXEL[0] <= base.voxel_size <= PLAUSIBLE_VOXEL[1]:
+        run.warnings.append(f"the voxel size {base.voxel_size:g} m is outside the {PLAUSIBLE_VOXEL[0]:g}-"
+                            f"{PLAUSIBLE_VOXEL[1]:g} m of RGB-D maps; it is in metres (1 cm is 0.01)")
     folder = Path(checkpoint) if checkpoint is not None else None
     if resume:
         if folder is None:

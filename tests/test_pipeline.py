@@ -194,6 +194,18 @@ def test_bundled_models_on_a_recording_that_is_not_synthetic_warn(cone_small, tm
     assert map_sequence(real, segmenter="labels").warnings == []  # not the bundled models: nothing to say
 
 
+def test_a_voxel_size_given_in_other_units_warns(cone_small, tmp_path, capsys):
+    """--voxel-size 1 meant as 1 cm maps metre voxels (a dozen vertices): the run says so."""
+    out = tmp_path / "m"
+    assert app.main(["process", str(cone_small), "--out", str(out), "--segmenter", "none", "--no-render",
+                     "--voxel-size", "1"]) == 0
+    assert "warning: the voxel size 1 m is outside the 0.001-0.1 m of RGB-D maps" in capsys.readouterr().err
+    assert any("voxel size" in w for w in json.loads((out / "summary.json").read_text())["warnings"])
+    assert app.main(["process", str(cone_small), "--out", str(tmp_path / "far"), "--segmenter", "labels",
+                     "--no-render", "--depth-max", "1e9"]) == 2
+    assert "depth_max 1e+09 m" in capsys.readouterr().err  # what made the frame reach that far
+
+
 def test_implausible_depths_warn_and_depth_scale_fixes_them(cone_small, tmp_path, capsys):
     """Issue 13 item 8: a RealSense recording in TUM layout stores millimetres; read as TUM's 5000 units per
     metre its depths are 5x too near. Depths with a median beyond 10 m or below 0.1 m warn."""
