@@ -184,6 +184,11 @@ def test_detect_and_read_any(canonical: Path, tum: Path, redwood: Path, scannet:
         read_any(tum, format="kitti")
     with pytest.raises(InputError, match="has its own intrinsics"):
         read_any(canonical, intrinsics=TUM_CAMERAS["ros"])
+    lost = _copy(canonical, tmp_path / "lost")
+    (lost / "intrinsics.json").unlink()  # a canonical folder that lost its intrinsics is told so, not read as Redwood
+    assert detect_format(lost) == "canonical"
+    with pytest.raises(InputError, match="intrinsics.json: missing"):
+        read_any(lost)
 
 
 def _greedy(t_a: np.ndarray, t_b: np.ndarray, max_dt: float) -> list[tuple[int, int]]:

@@ -52,6 +52,8 @@ def detect_format(folder: str | Path) -> str:
         return "scannet"
     if (root / "intrinsics.json").is_file() and not any(root.glob("*.log")):
         return "canonical"  # without poses.txt: a recording with no trajectory
+    if (root / "poses.txt").is_file():
+        return "canonical"  # without intrinsics.json, which its reader then asks for
     if any((root / d).is_dir() for d in ("depth", *COLOR_DIRS)):
         return "redwood"
     if looks_like_sevenscenes(root):
