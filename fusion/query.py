@@ -253,8 +253,9 @@ def _query_compiled(smap: "SemanticMap", points: np.ndarray, table: tuple) -> Qu
     them (``fusion.kernels.belief_summaries``; on the room mesh's 1.36 M vertices 0.28 -> 0.18 s, most of it
     the entropy's logarithms)."""
     probs, observed, segment = kernels.point_beliefs(
-        in_reach(smap, points), smap.settings.voxel_size, smap.settings.block_resolution, *table, smap.attribute_view("beta"),
-        smap.attribute_view("segment"), smap.segments.parent, smap.initial_beta, EVIDENCE_FLOOR)
+        in_reach(smap, points), smap.settings.voxel_size, smap.settings.block_resolution, *table,
+        smap.attribute_view("beta"), smap.attribute_view("segment"), smap.segments.parent, smap.initial_beta,
+        EVIDENCE_FLOOR)
     a, kappa, b, gamma = (x.astype(np.float64) for x in smap.ng_prior)
     probs, label, conf, ent, mean, std = kernels.belief_summaries(probs, a, predictive_variance(kappa, b, gamma))
     out = QueryResult(probs, label, conf, ent, mean, std, observed, segment)
