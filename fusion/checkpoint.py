@@ -54,8 +54,9 @@ def _state(folder: Path) -> dict:
 
 def resume_frame(folder: Path) -> int:
     """The frame a run resumed from the checkpoint in ``folder`` continues at."""
+    state = _state(folder)  # its InputError (no checkpoint, not JSON) says what is wrong as it is
     try:
-        return int(_state(folder)["next_frame"])
+        return int(state["next_frame"])
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{folder / STATE}: not a checkpoint written by this program") from None
 

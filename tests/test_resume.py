@@ -117,3 +117,15 @@ def test_kill_during_save_leaves_the_previous_map_loadable(reference, tmp_path):
     # A kill mid-save leaves a temporary file (nothing catches SIGKILL); the next save of the map removes it.
     save_map(load_map(target), target)
     assert [p.name for p in tmp_path.iterdir()] == ["map.npz"]
+
+
+def test_resume_without_a_checkpoint_says_there_is_none(cone_small, tmp_path, capsys):
+    """--resume into a folder no run wrote: one error line that says so (it used to call the missing file
+    "not a checkpoint written by this program"), and nothing is written."""
+    import app
+
+    out = tmp_path / "fresh"
+    assert app.main(["process", str(cone_small), "--out", str(out), "--segmenter", "none", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {out / 'checkpoint.json'}: no checkpoint to resume from (run without --resume)"], err
+    assert not out.exists()
