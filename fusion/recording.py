@@ -163,7 +163,10 @@ def map_recording(seq: str | Path, out: str | Path, options: RecordingOptions | 
         for spec in probes:
             try:
                 run.probe(spec)
-            except InputError as e:  # placed by a frame that was skipped: left out as its frame was
+            except InputError as e:
+                if "pixel" not in spec:  # only a pixel probe hangs on a frame (checked above, it fails for no other)
+                    raise
+                # placed by a frame that was skipped: left out as its frame was
                 run.probes.append({"probe": len(run.probes), "hit": False, "samples": int(np.size(spec["friction"])),
                                    "reason": str(e)})
                 run.warnings.append(f"{e}; the probe is left out")
