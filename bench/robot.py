@@ -114,29 +114,33 @@ def pair_rows(segmenter, library) -> list[dict]:
     return out
 
 
-def segment_trials(library, true: str, seen: str, rng: np.random.Generator, rho: float | None = None) -> float:
+def segment_trials(library, true: str, seen: str, rng: np.random.Generator, rho: float | None = None,
+                   together: bool = True) -> float:
     """Share of trials in which a segment that vision sees as ``seen`` (VISION) ends with ``true`` on top after
-    DRAGS drags of DRAG_SAMPLES consecutive held-out samples of ``true`` (each from a random held-out run):
-    the touch model alone, without segmentation's errors; ``rho`` replaces the model's drag correlation
-    (0: samples counted as independent)."""
+    DRAGS drags of DRAG_SAMPLES samples of ``true`` as the simulated world answers them
+    (``scenes.synthetic.groundtruth.friction_truth``: consecutive held-out samples from a random held-out run;
+    an unmeasured class's surface one level from its prior, each drag that level, its spot and noise): the
+    touch model alone, without segmentation's errors; ``rho`` replaces the model's drag correlation (0: samples
+    counted as independent); ``together=False`` multiplies the drags' own evidence instead of their joint
+    (before the surface's shared level)."""
     from dataclasses import replace
 
-    from inference.library import heldout_samples
-    from inference.touch import drag_log_evidence, segment_posterior
+    from inference.touch import drag_log_evidence, drag_statistics, segment_posterior, surface_log_evidence
+    from scenes.synthetic.groundtruth import friction_truth, instance_level
 
     model = TouchModel.from_library(library)
     if rho is not None:
         model = replace(model, rho=rho)
-    runs = [r for r in heldout_samples(true) if len(r) >= DRAG_SAMPLES]
+    material = library.materials[library.index(true)]
     p = np.full(library.k, (1 - VISION) / (library.k - 1))
     p[library.index(seen)] = VISION
     hits = 0
     for _ in range(TRIALS):
-        log_l = np.zeros(library.k)
-        for _ in range(DRAGS):
-            r = runs[int(rng.integers(len(runs)))]
-            s = int(rng.integers(len(r) - DRAG_SAMPLES + 1))
-            log_l += drag_log_evidence(r[s:s + DRAG_SAMPLES], model)
+        level = None if material.measured else instance_level(material, rng)
+        drags = [friction_truth(material, rng, DRAG_SAMPLES, level)[1] for _ in range(DRAGS)]
+        log_z = [drag_log_evidence(d, model) for d in drags]
+        log_l = surface_log_evidence([drag_statistics(d)[0] for d in drags], [len(d) for d in drags], log_z,
+                                     model) if together else np.sum(log_z, axis=0)
         hits += int(np.argmax(segment_posterior(p, log_l))) == library.index(true)
     return hits / TRIALS
 
@@ -164,6 +168,17 @@ def model_rows(library) -> list[dict]:
                 "target": ">= 98", "ok": float(np.mean(kept)) >= 0.98,
                 "note": "mean over the 12 measured classes; lowest " + ", ".join(
                     f"{n} {k:.0%}" for n, k in sorted(zip(measured, kept), key=lambda x: x[1])[:3])})
+    unmeasured = [m.name for m in library.materials if not m.measured]
+    alone = [segment_trials(library, n, n, rng, together=False) for n in unmeasured]
+    shared = [segment_trials(library, n, n, rng) for n in unmeasured]
+    out.append({"name": "touch model: correctly seen segment of an unmeasured class kept, drags each alone",
+                "value": 100 * float(np.mean(alone)), "unit": "%",
+                "note": ", ".join(f"{n} {k:.0%}" for n, k in zip(unmeasured, alone))
+                        + "; the product of the drags' own evidence (before the surface's shared level)"})
+    out.append({"name": "touch model: correctly seen segment of an unmeasured class kept", "unit": "%",
+                "value": 100 * float(np.mean(shared)),
+                "note": ", ".join(f"{n} {k:.0%}" for n, k in zip(unmeasured, shared))
+                        + "; the drags' joint evidence (one level per surface): the prior's +-0.2 counted once"})
     return out
 
 

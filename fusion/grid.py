@@ -108,10 +108,10 @@ class SemanticMap:
         self.grid = self._new_grid(block_count)
         self.ng: NormalGammaStore = (DenseNormalGamma(self, self.ng_prior) if dense
                                      else SparseNormalGamma(self.k, self.ng_prior, self.device))
-        self.segments = Segments(self.k)
-        """Segment table and drag records (``fusion.segments``)."""
         self.touch_model = TouchModel.from_library(library)
         """How a drag's friction speaks for each class (``inference.touch``)."""
+        self.segments = Segments(self.k, self.touch_model)
+        """Segment table and drag records (``fusion.segments``)."""
         self.frames_integrated = 0
         self.cameras: list[np.ndarray] = []
         """Camera-to-world pose (4, 4) float64 of each integrated frame, in order: pictures of the map look

@@ -27,7 +27,7 @@ import open3d.core as o3c
 
 from inference.bmm import bmm_update_sequence
 from inference.dirichlet import class_probabilities
-from inference.touch import drag_log_evidence
+from inference.touch import drag_log_evidence, drag_statistics
 from inference.errors import InputError
 from fusion.inputs import as_camera, as_direction, as_points, as_pose, as_samples, positive
 from fusion.query import sample_tsdf
@@ -276,7 +276,8 @@ def _touch(smap: "SemanticMap", point: np.ndarray, samples: np.ndarray, radius: 
     before = w @ table.posterior(vision, seg, centres)
     look = int(np.argmax(w @ vision))
     prior = segment_vision(smap, segment, look) if segment else w @ vision
-    table.add_drag(segment, look, point, radius, drag_log_evidence(samples, smap.touch_model), prior)
+    mean, _, n = drag_statistics(samples)
+    table.add_drag(segment, look, point, radius, drag_log_evidence(samples, smap.touch_model), prior, mean, n)
     # The surface's friction at the contact: the seed's update (eq. 7-13 as corrected) of the contact voxels'
     # Normal-Gamma. Its Dirichlet is not written: touch speaks for the class through the drag records,
     # apart from vision's capped evidence, so later frames cannot wash it out.

@@ -47,11 +47,14 @@ class SimulatedProbe:
     """The world's answer to a drag in a synthetic scene: called with (point, rng) it gives ``DRAG_SAMPLES``
     consecutive held-out friction samples of the material a probe approaching ``point`` along the map's
     outward surface normal (the TSDF's gradient there) first meets (``scene.touched``), and ``instance(points)``
-    the objects it meets at contact points, for scoring. Ground truth answers here only: where to touch is
-    the map's choice (``touch_segments``)."""
+    the objects it meets at contact points, for scoring. An object of a material without measurements keeps
+    the one friction level its first drag drew for all its drags (``scenes.synthetic.groundtruth``). Ground
+    truth answers here only: where to touch is the map's choice (``touch_segments``)."""
 
     def __init__(self, scene: Any, smap: "SemanticMap") -> None:
         self.scene, self.smap = scene, smap
+        self._levels: dict[int, float] = {}
+        """Instance -> friction level, for the objects of unmeasured materials touched so far."""
 
     def _touched(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from fusion.query import sample_tsdf
@@ -63,10 +66,13 @@ class SimulatedProbe:
         return self.scene.touched(points, normals, APPROACH)
 
     def __call__(self, point: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        from scenes.synthetic.groundtruth import friction_truth
+        from scenes.synthetic.groundtruth import friction_truth, instance_level
 
-        material = self.scene.library.materials[int(self._touched(point)[0][0])]
-        return friction_truth(material, rng, DRAG_SAMPLES)[1]
+        kind, instance, _ = self._touched(point)
+        material = self.scene.library.materials[int(kind[0])]
+        if not material.measured and int(instance[0]) not in self._levels:
+            self._levels[int(instance[0])] = instance_level(material, rng)
+        return friction_truth(material, rng, DRAG_SAMPLES, self._levels.get(int(instance[0])))[1]
 
     def instance(self, points: np.ndarray) -> np.ndarray:
         """(n,) the instance ids the probe meets at contact points (n, 3)."""

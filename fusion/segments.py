@@ -15,7 +15,8 @@ Touch: each drag is a record (its segment, the class vision sees at the contact,
 per-class log evidence, from ``inference.touch``). A touched surface is a segment's voxels that vision sees
 as the contact's class (a segment from an undersegmenting mask can span objects of different looks; the
 drag speaks for the part that looks like what it touched). A surface whose drags agree
-(``inference.touch.agreement``) gives every voxel of it the sum of its drags' evidence; a surface whose drags
+(``inference.touch.agreement``) gives every voxel of it its drags' evidence together
+(``inference.touch.surface_log_evidence``: they share the surface's level); a surface whose drags
 disagree, and voxels of no segment, get the evidence of the drags within their contact radius only (local).
 ``Segments.posterior`` combines it with vision where it reaches (``inference.touch.segment_posterior``),
 for ``fusion.query``, the probe and the summary.
@@ -28,7 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from inference.dirichlet import class_probabilities
-from inference.touch import DISAGREE, agreement, segment_posterior
+from inference.touch import DISAGREE, TouchModel, agreement, segment_posterior, surface_log_evidence
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -85,10 +86,12 @@ def fuse_label(stored: np.ndarray, confidence: np.ndarray, new: np.ndarray) -> t
 
 
 class Segments:
-    """The segment table of a map: union-find parents (id 0 = no segment), merge votes, and drag records."""
+    """The segment table of a map: union-find parents (id 0 = no segment), merge votes, and drag records,
+    whose evidence ``model`` (the map's touch model) combines per surface."""
 
-    def __init__(self, k: int) -> None:
+    def __init__(self, k: int, model: TouchModel) -> None:
         self.k = k
+        self.model = model
         self.parent = np.zeros(1, dtype=np.int64)
         self.votes: dict[tuple[int, int], int] = {}
         self.vote_looks: dict[tuple[int, int], np.ndarray] = {}
@@ -100,6 +103,10 @@ class Segments:
         self.drag_log_z = np.zeros((0, k))
         self.drag_prior = np.zeros((0, k))
         """Each drag's segment prior (the mean vision belief of its segment when it was made)."""
+        self.drag_mean = np.zeros(0)
+        """Each drag's mean friction (NaN: a drag loaded from a map saved before it was kept)."""
+        self.drag_n = np.zeros(0, dtype=np.int64)
+        """Each drag's number of samples."""
 
     # -- identity ------------------------------------------------------------------------------------------
 
@@ -173,15 +180,17 @@ class Segments:
     # -- touch -----------------------------------------------------------------------------------------------
 
     def add_drag(self, segment: int, look: int, point: np.ndarray, radius: float, log_z: np.ndarray,
-                 prior: np.ndarray) -> None:
-        """Record a drag on ``segment`` where vision sees class ``look``, with its evidence and the prior its
-        agreement test uses."""
+                 prior: np.ndarray, mean: float, n: int) -> None:
+        """Record a drag on ``segment`` where vision sees class ``look``: its evidence, the prior its agreement
+        test uses, and its mean and sample count (the surface's joint evidence needs them)."""
         self.drag_segment = np.append(self.drag_segment, int(segment))
         self.drag_look = np.append(self.drag_look, int(look))
         self.drag_point = np.vstack([self.drag_point, np.asarray(point, dtype=np.float64)[None]])
         self.drag_radius = np.append(self.drag_radius, float(radius))
         self.drag_log_z = np.vstack([self.drag_log_z, np.asarray(log_z, dtype=np.float64)[None]])
         self.drag_prior = np.vstack([self.drag_prior, np.asarray(prior, dtype=np.float64)[None]])
+        self.drag_mean = np.append(self.drag_mean, float(mean))
+        self.drag_n = np.append(self.drag_n, int(n))
 
     def _drag_surfaces(self) -> np.ndarray:
         """Each drag's surface key (``surface_key`` of its root segment and look; 0 where no segment)."""
@@ -200,7 +209,11 @@ class Segments:
         if look is None:
             return all(self.agrees(segment, int(c)) for c in np.unique(self.drag_look[self.drags_of(segment)]))
         d = self.drags_of(segment, look)
-        return len(d) <= 1 or agreement(self.drag_prior[d[0]], self.drag_log_z[d]) >= DISAGREE
+        return len(d) <= 1 or agreement(self.drag_prior[d[0]], self._together(d), self.drag_log_z[d]) >= DISAGREE
+
+    def _together(self, d: np.ndarray) -> np.ndarray:
+        """(k,) the evidence of drags ``d`` of one surface together (``surface_log_evidence``)."""
+        return surface_log_evidence(self.drag_mean[d], self.drag_n[d], self.drag_log_z[d], self.model)
 
     def surface_evidence(self) -> dict[int, np.ndarray]:
         """Surface key -> summed drag log evidence, for the surfaces whose drags agree."""
@@ -210,7 +223,7 @@ class Segments:
         keys = self._drag_surfaces()
         for key in np.unique(keys[keys > 0]).tolist():
             if self.agrees(key // LOOKS, key % LOOKS):
-                out[key] = self.drag_log_z[keys == key].sum(axis=0)
+                out[key] = self._together(np.flatnonzero(keys == key))
         return out
 
     def evidence(self, segment: np.ndarray, look: np.ndarray,
@@ -253,11 +266,13 @@ class Segments:
         return {"seg_parent": self.parent, "seg_votes": votes, "seg_vote_looks": looks.reshape(-1, 2, self.k),
                 "drag_segment": self.drag_segment, "drag_look": self.drag_look,
                 "drag_point": self.drag_point, "drag_radius": self.drag_radius, "drag_log_z": self.drag_log_z,
-                "drag_prior": self.drag_prior}
+                "drag_prior": self.drag_prior, "drag_mean": self.drag_mean, "drag_n": self.drag_n}
 
     @classmethod
-    def from_arrays(cls, k: int, arrays: dict[str, np.ndarray]) -> "Segments":
-        s = cls(k)
+    def from_arrays(cls, k: int, arrays: dict[str, np.ndarray], model: TouchModel) -> "Segments":
+        """The table ``to_arrays`` gave; without ``drag_mean`` and ``drag_n`` (maps saved before them) each
+        drag's evidence counts on its own."""
+        s = cls(k, model)
         s.parent = np.asarray(arrays["seg_parent"], dtype=np.int64)
         s.votes = {(int(a), int(b)): int(n) for a, b, n in np.asarray(arrays["seg_votes"]).reshape(-1, 3)}
         looks = arrays.get("seg_vote_looks")  # maps saved before it: a pair's looks are tallied from its next vote
@@ -269,6 +284,9 @@ class Segments:
         s.drag_radius = np.asarray(arrays["drag_radius"], dtype=np.float64)
         s.drag_log_z = np.asarray(arrays["drag_log_z"], dtype=np.float64).reshape(-1, k)
         s.drag_prior = np.asarray(arrays["drag_prior"], dtype=np.float64).reshape(-1, k)
+        m = len(s.drag_segment)
+        s.drag_mean = np.asarray(arrays.get("drag_mean", np.full(m, np.nan)), dtype=np.float64)
+        s.drag_n = np.asarray(arrays.get("drag_n", np.zeros(m)), dtype=np.int64)
         return s
 
 

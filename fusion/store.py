@@ -42,6 +42,7 @@ import open3d.core as o3c
 from inference.errors import InputError
 from inference.library import library_from_dict
 from inference.presets import Preset
+from inference.touch import TouchModel
 from scenes.formats.files import atomic_write
 from fusion.grid import DEFAULT_BLOCK_COUNT, SemanticMap
 from fusion.layout import COLOR_UNIT, attribute_channels, attribute_dtype
@@ -75,6 +76,9 @@ SEGMENT_ARRAYS = {"seg_parent": ("<i8", (None,)), "seg_votes": ("<i8", (None, 3)
                   "drag_radius": ("<f8", (None,)), "drag_log_z": ("<f8", (None, "k")),
                   "drag_prior": ("<f8", (None, "k"))}
 """The segment table and drag records (``fusion.segments.Segments.to_arrays``): dtype and shape, k = classes."""
+DRAG_STATISTICS = {"drag_mean": ("<f8", (None,)), "drag_n": ("<i8", (None,))}
+"""Each drag's mean and sample count: optional (a map saved before them loads with each drag's evidence on its
+own, ``Segments.from_arrays``)."""
 _BITS = "little"
 
 
@@ -234,12 +238,15 @@ def load_map(path: str | Path, device: str = "CPU:0") -> SemanticMap:
                 _expect(members, name, dtype, tuple(k if e == "k" else e for e in shape), where)
             if "cameras" in members:
                 _expect(members, "cameras", "<f8", (None, 4, 4), where)
+            for name, (dtype, shape) in DRAG_STATISTICS.items():
+                if name in members:
+                    _expect(members, name, dtype, shape, where)
             if "seg_vote_looks" in members:
                 _expect(members, "seg_vote_looks", "<i8", (members["seg_votes"][1][0], 2, k), where)
             smap = SemanticMap(library, preset, block_count=max(n, DEFAULT_BLOCK_COUNT), device=device,
                                **settings.to_dict())
             _fill(smap, npz, masks, sparse, where, meta["version"])
-            smap.segments = _segments(npz, k, where)
+            smap.segments = _segments(npz, k, where, smap.touch_model)
             _check_segment_ids(smap, npz, where)
             smap.frames_integrated = frames
             smap.cameras = list(_checked(npz, "cameras", where)) if "cameras" in members else []
@@ -332,21 +339,30 @@ def _fill(smap: SemanticMap, npz: Any, masks: dict[str, np.ndarray], sparse: boo
             smap.ng.write(flat, ng_keys, values)
 
 
-def _segments(npz: Any, k: int, where: str) -> Segments:
-    """The segment table, checked: parents point at earlier or equal ids, drags at known segments."""
+def _segments(npz: Any, k: int, where: str, model: TouchModel) -> Segments:
+    """The segment table, checked: parents point at earlier or equal ids, drags at known segments with finite
+    evidence; a drag's mean is finite with a count of at least one, or NaN with 0 (one loaded from a map saved
+    before they were kept)."""
     arrays = {name: npz[name] for name in SEGMENT_ARRAYS}
-    if "seg_vote_looks" in npz:
-        arrays["seg_vote_looks"] = npz["seg_vote_looks"]
+    for name in ("seg_vote_looks", *DRAG_STATISTICS):
+        if name in npz:
+            arrays[name] = npz[name]
     parent = arrays["seg_parent"]
     if len(parent) == 0 or parent[0] != 0 or (parent < 0).any() or (parent > np.arange(len(parent))).any():
         raise InputError(f"{where}: the segment table is damaged")
     if ((arrays["drag_segment"] < 0) | (arrays["drag_segment"] >= len(parent))).any() or len(
-            {len(arrays[n]) for n in SEGMENT_ARRAYS if n.startswith("drag_")}) > 1:
+            {len(arrays[n]) for n in arrays if n.startswith("drag_")}) > 1:
         raise InputError(f"{where}: the drag records are damaged")
+    if "drag_mean" in arrays and "drag_n" in arrays:
+        known = np.isfinite(arrays["drag_mean"])
+        if (np.isinf(arrays["drag_mean"]) | (known & (arrays["drag_n"] < 1)) | (~known & (arrays["drag_n"] != 0))).any():
+            raise InputError(f"{where}: the drag records are damaged")
+    elif "drag_mean" in arrays or "drag_n" in arrays:
+        raise InputError(f"{where}: the drag records are damaged (a drag's mean without its count or back)")
     for name in ("drag_point", "drag_radius", "drag_log_z", "drag_prior"):
         if not np.all(np.isfinite(arrays[name])):
             raise InputError(f"{where}: array {name!r} holds NaN or infinite values")
-    return Segments.from_arrays(k, arrays)
+    return Segments.from_arrays(k, arrays, model)
 
 
 def _check_segment_ids(smap: SemanticMap, npz: Any, where: str) -> None:

@@ -2,32 +2,45 @@
 class, the segment's class posterior, and whether its drags agree (README, "Touch on segments").
 
 A drag is n consecutive friction samples psi_1..n at one contact. Given the class j of the surface, the
-drag's spot has its own mean friction mu ~ N(a_j, tau_j^2) (surfaces of one class differ: the spread of
-the drag means of class j), and the samples are a stationary AR(1) process around it, of variance
-sigma_j^2 and lag-1 correlation rho:  psi_t - mu = rho (psi_t-1 - mu) + e_t,  e_t ~ N(0, (1 - rho^2) sigma_j^2).
+surface has one level M ~ N(a_j, T_j^2) that all its drags share (T_j: how uncertain the class's level is:
+for a measured class the error of a_j estimated from B_j drags, tau_j^2 / B_j; for a class without
+measurements its broad prior, the whole of which one surface shares: one wall is one paint), each drag's
+spot its own mean mu ~ N(M, tau_j^2) (spots of one surface differ: the spread of the drag means of class j),
+and the samples are a stationary AR(1) process around it, of variance sigma_j^2 and lag-1 correlation rho:
+psi_t - mu = rho (psi_t-1 - mu) + e_t,  e_t ~ N(0, (1 - rho^2) sigma_j^2).
 
 The drag is summarised by its mean m and its sample variance s^2 (``drag_statistics``). For AR(1),
 Var(m | mu) = sigma^2 f(rho, n) with f = (1 + 2 sum_{l=1}^{n-1} (1 - l/n) rho^l) / n (``mean_variance_factor``),
-and E[s^2] = sigma^2 n (1 - f) / (n - 1). So (``drag_log_evidence``)
+and E[s^2] = sigma^2 n (1 - f) / (n - 1). So the means m_1..m_D of a surface's D drags are jointly
+(``means_log_evidence``; a_j and tau_j are estimated from B_j drags, so a spot's mean about the level is a
+Student-t, not a normal)
 
-    m | j   ~ t_{B-1}(a_j, tau_j^2 (1 + 1/B) + sigma_j^2 f)           (mu integrated out; a_j and tau_j are
-                                                                      estimated from B drags, so the new
-                                                                      spot's mean is Student-t, not normal)
+    p(m_1..m_D | j) = int N(M; a_j, T_j^2) prod_d t_{B-1}(m_d; M, tau_j^2 + sigma_j^2 f(n_d)) dM
+
+(one drag of a measured class: close to the t_{B-1}(a_j, tau_j^2 (1 + 1/B) + sigma_j^2 f) of the spot and the
+estimate's error together). The exact predictive of D drags for a_j and tau_j unknown would also share tau_j's
+uncertainty between them (a multivariate Student-t): three drags far from a class are then less surprising
+together, as if they might share a wider spread than it was measured with, and it corrected one ice object
+seen as flooring less of ten on development maps (0.98 -> 0.64 of its vertices); each drag keeps its own t
+here, as before the level was shared. Each drag's spread
+
     log s^2 | j ~ N(log E[s^2 | j], 2/nu + omega_j^2),  nu = (n - 1)(1 - rho^2)/(1 + rho^2)
                                           (Bartlett: Var(s^2) = 2 sigma^4 / nu; the log's variance is then
                                           about 2/nu: ``spread_dof``; omega_j^2: how much the spread
                                           itself varies between drags of class j)
 
-and Z_j = p(m | j) p(log s^2 | j) (the Jacobian of the log is the same for every class). In log space a
-spread too small counts like one too large (a chi^2 density with nu < 2, as at rho = 0.8, grows without
-bound as s^2 -> 0 and would hand a smooth drag to the least variable class). Counting the n samples as
-independent (rho = 0: f = 1/n, nu = n - 1) makes a
+independently. One drag's evidence is Z_j = p(m | j) p(log s^2 | j) (``drag_log_evidence``; the Jacobian of
+the log is the same for every class). In log space a spread too small counts like one too large (a chi^2
+density with nu < 2, as at rho = 0.8, grows without bound as s^2 -> 0 and would hand a smooth drag to the
+least variable class). Counting the n samples as independent (rho = 0: f = 1/n, nu = n - 1) makes a
 20-sample drag worth 20 measurements where, at the measured rho of 0.8, it is worth about 2.
 
-Drags at different spots of a segment are independent given its class, so a segment s with drags
-D_1..D_m has log L_j = sum_d log Z_j(D_d), and a voxel of it whose vision belief is p_v (eq. 5) has
-P(z = j) ∝ p_v(j) L_j (``segment_posterior``). Whether the drags share a class at all is the Bayes factor of
-"one class for all drags" against "a class of its own for each" (``agreement``).
+A surface s with drags D_1..D_m has L_j = p(m_1..m_m | j) prod_d p(log s_d^2 | j) (``surface_log_evidence``):
+not the product of the drags' Z_j, which would count the uncertainty of the class's level once a drag (three
+20-sample drags at plywood's mean, 0.35-0.37, speak 5.6 nats for plywood against a painted wall, whose level is
+only known to +-0.2, counted drag by drag; one level shared by the wall's three spots makes it 3.0). A voxel of it whose vision
+belief is p_v (eq. 5) has P(z = j) ∝ p_v(j) L_j (``segment_posterior``). Whether the drags share a class at
+all is the Bayes factor of "one class for all drags" against "a class of its own for each" (``agreement``).
 """
 from __future__ import annotations
 
@@ -76,12 +89,15 @@ def drag_statistics(psi: np.ndarray) -> tuple[float, float, int]:
 
 @dataclass(frozen=True)
 class TouchModel:
-    """Per class: ``a`` the mean of its drag means, ``tau2`` their variance (between spots), ``sigma2`` the
-    variance within a drag, ``omega2`` the variance of its log between drags (spots differ in spread too),
-    ``blocks`` how many drags these come from; ``rho`` the lag-1 correlation of drags (all (k,) but rho)."""
+    """Per class: ``a`` the mean of its drag means, ``tau2`` their variance between spots of one surface,
+    ``shared`` the variance of the level one surface's drags share (see the module docstring), ``sigma2``
+    the variance within a drag, ``omega2`` the variance of its log between drags (spots differ in spread
+    too), ``blocks`` how many drags these come from; ``rho`` the lag-1 correlation of drags (all (k,) but
+    rho)."""
 
     a: np.ndarray
     tau2: np.ndarray
+    shared: np.ndarray
     sigma2: np.ndarray
     omega2: np.ndarray
     blocks: np.ndarray
@@ -90,9 +106,10 @@ class TouchModel:
     @classmethod
     def from_library(cls, library: MaterialLibrary) -> "TouchModel":
         """Estimated from the fit blocks of the shipped measurements (never the held-out blocks that probes
-        are drawn from). A class without measurements keeps its prior: tau = its prior std, from
-        ``UNMEASURED_BLOCKS`` drags, and the within-drag spread typical of the measured ones (the median
-        within-block std of all fit blocks)."""
+        are drawn from); a measured class's ``shared`` is ``tau2 / blocks``, the error of its mean. A class
+        without measurements keeps its prior as the level a surface shares (``shared``: its prior variance,
+        as from ``UNMEASURED_BLOCKS`` drags), and the spread between spots and within a drag typical of the
+        measured ones (the median of their ``tau2`` and of all fit blocks' within-block variance)."""
         a, tau2, sigma2, omega2, count, runs = [], [], [], [], [], []
         for m in library.materials:
             blocks = _fit_blocks(m.name) if m.measured else []
@@ -107,17 +124,21 @@ class TouchModel:
                 runs += blocks
             else:
                 a.append(m.friction.mean)
-                tau2.append(m.friction.std ** 2)
+                tau2.append(np.nan)
                 sigma2.append(np.nan)
                 omega2.append(np.nan)
                 count.append(UNMEASURED_BLOCKS)
+        count = np.array(count, dtype=np.float64)
+        unmeasured = np.isnan(tau2)
+        tau2 = np.array(tau2)
+        shared = np.where(unmeasured, [m.friction.std ** 2 for m in library.materials], tau2 / count)
+        tau2 = np.where(unmeasured, np.nanmedian(tau2) if not unmeasured.all() else 0.04 ** 2, tau2)
         typical = float(np.median([np.var(r, ddof=1) for r in runs])) if runs else 0.05 ** 2
         sigma2 = np.where(np.isnan(sigma2), typical, sigma2)
         omega2 = np.array(omega2)
         omega2 = np.where(np.isnan(omega2), np.nanmedian(omega2) if np.isfinite(omega2).any() else 1.0, omega2)
         rho = lag1_correlation(runs) if runs else 0.0
-        return cls(np.array(a), np.array(tau2), sigma2, omega2, np.array(count, dtype=np.float64),
-                   float(np.clip(rho, 0.0, 0.99)))
+        return cls(np.array(a), tau2, shared, sigma2, omega2, count, float(np.clip(rho, 0.0, 0.99)))
 
 
 def _fit_blocks(name: str) -> list[np.ndarray]:
@@ -129,23 +150,59 @@ def _fit_blocks(name: str) -> list[np.ndarray]:
     return [b for b in blocks if len(b) >= MIN_BLOCK]
 
 
+LEVEL_NODES = np.linspace(-8.0, 8.0, 1601)
+"""Quadrature nodes of the surface's level, in standard deviations T_j about a_j (``means_log_evidence``)."""
+
+
+def means_log_evidence(means: np.ndarray, ns: np.ndarray, model: TouchModel) -> np.ndarray:
+    """(k,) log p(m_1..m_D | j): the joint density of the means of D drags of one surface (lengths ``ns``),
+    int N(M; a_j, T_j^2) prod_d t_{B-1}(m_d; M, tau_j^2 + sigma_j^2 f(rho, n_d)) dM (module docstring), the
+    level M integrated by the trapezoid rule over ``LEVEL_NODES``."""
+    means = np.asarray(means, dtype=np.float64).reshape(-1, 1, 1)
+    f = np.array([mean_variance_factor(model.rho, int(n)) for n in np.asarray(ns).reshape(-1)])
+    d = (model.tau2[None] + model.sigma2[None] * f[:, None])[:, None]  # (D, 1, k)
+    dof = model.blocks - 1.0
+    level = model.a + np.sqrt(model.shared) * LEVEL_NODES[:, None]  # (G, k)
+    log_t = (_lgamma((dof + 1.0) / 2.0) - _lgamma(dof / 2.0) - 0.5 * np.log(dof * math.pi * d)
+             - (dof + 1.0) / 2.0 * np.log1p((means - level) ** 2 / (dof * d)))  # (D, G, k)
+    log_q = log_t.sum(axis=0) - 0.5 * LEVEL_NODES[:, None] ** 2  # with the level's normal weight
+    top = log_q.max(axis=0)
+    step = LEVEL_NODES[1] - LEVEL_NODES[0]
+    return top + np.log(np.exp(log_q - top).sum(axis=0) * step / math.sqrt(2.0 * math.pi))
+
+
+def spread_log_evidence(s2: float, n: int, model: TouchModel) -> np.ndarray:
+    """(k,) log p(log s^2 | j) of one drag of ``n`` > 1 samples with sample variance ``s2`` (module docstring)."""
+    f = mean_variance_factor(model.rho, n)
+    nu = spread_dof(model.rho, n)
+    expected = model.sigma2 * n * (1.0 - f) / (n - 1)  # E[s^2 | j]
+    spread_var = 2.0 / nu + model.omega2
+    return (-0.5 * np.log(2.0 * math.pi * spread_var)
+            - 0.5 * (math.log(max(s2, VARIANCE_FLOOR)) - np.log(expected)) ** 2 / spread_var)
+
+
 def drag_log_evidence(psi: np.ndarray, model: TouchModel) -> np.ndarray:
     """(k,) log Z_j of one drag under each class (see the module docstring); a single sample has no spread,
     so only its value counts."""
     m, s2, n = drag_statistics(psi)
-    f = mean_variance_factor(model.rho, n)
-    v = model.tau2 * (1.0 + 1.0 / model.blocks) + model.sigma2 * f
-    dof = model.blocks - 1.0
-    log_mean = (_lgamma((dof + 1.0) / 2.0) - _lgamma(dof / 2.0) - 0.5 * np.log(dof * math.pi * v)
-                - (dof + 1.0) / 2.0 * np.log1p((m - model.a) ** 2 / (dof * v)))
-    if n == 1:
-        return log_mean
-    nu = spread_dof(model.rho, n)
-    expected = model.sigma2 * n * (1.0 - f) / (n - 1)  # E[s^2 | j]
-    spread_var = 2.0 / nu + model.omega2
-    log_spread = (-0.5 * np.log(2.0 * math.pi * spread_var)
-                  - 0.5 * (math.log(max(s2, VARIANCE_FLOOR)) - np.log(expected)) ** 2 / spread_var)
-    return log_mean + log_spread
+    log_mean = means_log_evidence(np.array([m]), np.array([n]), model)
+    return log_mean if n == 1 else log_mean + spread_log_evidence(s2, n, model)
+
+
+def surface_log_evidence(means: np.ndarray, ns: np.ndarray, log_z: np.ndarray, model: TouchModel) -> np.ndarray:
+    """(k,) log L_j of one surface's drags: the joint density of their means (``means_log_evidence``) and
+    each one's spread, from the drags' means (D,), lengths (D,) and evidence ``log_z`` (D, k) (the spread
+    term is each drag's log Z_j less its mean's own density). A drag recorded without its mean (NaN: maps
+    saved before it was kept) counts its log Z_j on its own."""
+    means = np.asarray(means, dtype=np.float64).reshape(-1)
+    ns = np.asarray(ns).reshape(-1)
+    log_z = np.asarray(log_z, dtype=np.float64).reshape(len(means), -1)
+    known = np.isfinite(means) & (ns >= 1)
+    out = log_z.sum(axis=0)
+    if known.sum() > 1:
+        own = sum(means_log_evidence(means[i:i + 1], ns[i:i + 1], model) for i in np.flatnonzero(known))
+        out = out - own + means_log_evidence(means[known], ns[known], model)
+    return out
 
 
 def segment_posterior(p: np.ndarray, log_l: np.ndarray) -> np.ndarray:
@@ -162,14 +219,15 @@ def _log_sum_exp(x: np.ndarray) -> float:
     return top + math.log(float(np.sum(np.exp(x - top))))
 
 
-def agreement(prior: np.ndarray, drag_log_z: np.ndarray) -> float:
+def agreement(prior: np.ndarray, surface_log_l: np.ndarray, drag_log_z: np.ndarray) -> float:
     """log Bayes factor of "all drags share one class" against "each drag has a class of its own", each
-    class drawn from ``prior`` (k,), with ``drag_log_z`` (m, k) the drags' evidence:
-    log sum_j prior_j prod_d Z_dj - sum_d log sum_j prior_j Z_dj. Zero for one drag, negative where the
-    drags favour different classes."""
+    class drawn from ``prior`` (k,), with ``surface_log_l`` (k,) the drags' evidence together
+    (``surface_log_evidence``) and ``drag_log_z`` (m, k) each one's alone:
+    log sum_j prior_j L_j - sum_d log sum_j prior_j Z_dj. Zero for one drag, negative where the drags favour
+    different classes."""
     z = np.atleast_2d(drag_log_z)
     lp = np.log(np.maximum(np.asarray(prior, dtype=np.float64), 1e-300))
-    return _log_sum_exp(lp + z.sum(axis=0)) - sum(_log_sum_exp(lp + row) for row in z)
+    return _log_sum_exp(lp + np.asarray(surface_log_l, dtype=np.float64)) - sum(_log_sum_exp(lp + row) for row in z)
 
 
 def lag1_correlation(runs: list[np.ndarray]) -> float:

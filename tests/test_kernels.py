@@ -177,7 +177,7 @@ def test_a_map_without_class_evidence_answers_every_vertex_with_the_prior_of_one
         a, b = getattr(each, name), getattr(once, name)
         assert a.shape == b.shape and a.dtype == b.dtype, name
         np.testing.assert_allclose(b, a, rtol=1e-6, atol=0, err_msg=name)
-    smap.segments.add_drag(0, 0, v[0], 0.05, np.zeros(smap.k), np.full(smap.k, 1 / smap.k))
+    smap.segments.add_drag(0, 0, v[0], 0.05, np.zeros(smap.k), np.full(smap.k, 1 / smap.k), 0.4, 20)
     calls.clear()
     vertex_query(smap, mesh.vertices, mesh.normals)
     assert calls == [len(v)]

@@ -11,8 +11,9 @@ import pytest
 from fusion import SemanticMap
 from fusion.segments import MERGE_VOTES, fuse_label, voxel_segments
 from inference.library import default_library, heldout_samples
-from inference.touch import (TouchModel, agreement, drag_log_evidence, lag1_correlation, mean_variance_factor,
-                             segment_posterior, spread_dof)
+from inference.touch import (TouchModel, agreement, drag_log_evidence, drag_statistics, lag1_correlation,
+                             mean_variance_factor, means_log_evidence, segment_posterior, spread_dof,
+                             surface_log_evidence)
 
 LIB = default_library()
 MODEL = TouchModel.from_library(LIB)
@@ -51,17 +52,18 @@ def test_drag_correlation_is_estimated_from_the_fit_blocks_and_agrees_with_the_h
 
 
 def test_the_mean_term_is_the_spot_mean_integrated_out():
-    """With the class statistics known (many drags), p(m | j) = integral of N(m; mu, sigma^2 f) N(mu; a, tau^2)
-    d mu, by quadrature (one sample: no spread term); estimated from few drags it is a Student-t, still a
-    density in m."""
-    known = TouchModel(MODEL.a, MODEL.tau2, MODEL.sigma2, MODEL.omega2, np.full(LIB.k, 1e9), MODEL.rho)
+    """With the class statistics known (many drags), p(m | j) = integral of N(m; mu, sigma^2 f)
+    N(mu; a, tau^2 + T^2) d mu, by quadrature (one sample: no spread term); estimated from few drags it is a
+    Student-t, still a density in m."""
+    known = TouchModel(MODEL.a, MODEL.tau2, MODEL.shared, MODEL.sigma2, MODEL.omega2, np.full(LIB.k, 1e9),
+                       MODEL.rho)
     mu = np.linspace(-1.0, 2.0, 300001)
     dmu = mu[1] - mu[0]
     for psi in ([0.31], [0.55], [0.9]):
         got = drag_log_evidence(np.array(psi), known)
         f = mean_variance_factor(MODEL.rho, 1)
         for j in range(LIB.k):
-            s2, t2 = MODEL.sigma2[j] * f, MODEL.tau2[j]
+            s2, t2 = MODEL.sigma2[j] * f, MODEL.tau2[j] + MODEL.shared[j]
             integrand = (np.exp(-0.5 * (psi[0] - mu) ** 2 / s2) / math.sqrt(2 * math.pi * s2)
                          * np.exp(-0.5 * (mu - MODEL.a[j]) ** 2 / t2) / math.sqrt(2 * math.pi * t2))
             assert got[j] == pytest.approx(math.log(integrand.sum() * dmu), rel=1e-6, abs=1e-5)
@@ -70,19 +72,67 @@ def test_the_mean_term_is_the_spot_mean_integrated_out():
     np.testing.assert_allclose(density.sum(axis=0) * (m[100] - m[0]), 1.0, atol=0.01)
 
 
+def test_the_joint_mean_term_is_the_shared_level_and_the_spots_integrated_out():
+    """p(m_1..m_3 | j) for three drags of one surface (of 20, 5 and 1 samples): with the class statistics known
+    (many drags: each spot's t a normal) the Gaussian of covariance diag(tau^2 + sigma^2 f_d) + T^2 1 1^T, in
+    closed form; estimated from B drags, the mean over levels M ~ N(a, T^2) drawn at random of the product of
+    the spots' Student-t densities (Monte Carlo). The joint is not the product of the drags' own densities."""
+    means, ns = np.array([0.33, 0.37, 0.41]), np.array([20, 5, 1])
+    f = np.array([mean_variance_factor(MODEL.rho, int(n)) for n in ns])
+    known = TouchModel(MODEL.a, MODEL.tau2, MODEL.shared, MODEL.sigma2, MODEL.omega2, np.full(LIB.k, 1e9),
+                       MODEL.rho)
+    got = means_log_evidence(means, ns, known)
+    for j in range(LIB.k):
+        cov = np.diag(MODEL.tau2[j] + MODEL.sigma2[j] * f) + MODEL.shared[j]
+        r = means - MODEL.a[j]
+        expect = -0.5 * (3 * math.log(2 * math.pi) + np.linalg.slogdet(cov)[1] + r @ np.linalg.solve(cov, r))
+        assert got[j] == pytest.approx(expect, rel=1e-5, abs=1e-4)
+    got = means_log_evidence(means, ns, MODEL)
+    rng = np.random.default_rng(7)
+    for j in range(LIB.k):
+        nu = MODEL.blocks[j] - 1
+        level = rng.normal(MODEL.a[j], math.sqrt(MODEL.shared[j]), 400000)
+        log_t = 0.0
+        for m, v in zip(means, MODEL.tau2[j] + MODEL.sigma2[j] * f):
+            log_t = log_t + (math.lgamma((nu + 1) / 2) - math.lgamma(nu / 2) - 0.5 * math.log(nu * math.pi * v)
+                             - (nu + 1) / 2 * np.log1p((m - level) ** 2 / (nu * v)))
+        assert got[j] == pytest.approx(math.log(np.mean(np.exp(log_t))), abs=0.02)
+    independent = sum(means_log_evidence(means[i:i + 1], ns[i:i + 1], MODEL) for i in range(3))
+    wall = LIB.index("painted_wall")
+    assert got[wall] > independent[wall] + 1.0  # the wall's uncertain level counted once, not three times
+
+
+def test_a_surface_s_evidence_is_its_joint_mean_term_and_each_drag_s_spread():
+    rng = np.random.default_rng(6)
+    drags = [ar1(rng, 20, 0.4, 0.04, MODEL.rho, 1)[0], ar1(rng, 12, 0.45, 0.04, MODEL.rho, 1)[0]]
+    stats = [drag_statistics(d) for d in drags]
+    log_z = np.array([drag_log_evidence(d, MODEL) for d in drags])
+    got = surface_log_evidence([s[0] for s in stats], [s[2] for s in stats], log_z, MODEL)
+    spreads = sum(drag_log_evidence(d, MODEL) - means_log_evidence(np.array([s[0]]), np.array([s[2]]), MODEL)
+                  for d, s in zip(drags, stats))
+    np.testing.assert_allclose(got, means_log_evidence(np.array([s[0] for s in stats]),
+                                                       np.array([s[2] for s in stats]), MODEL) + spreads)
+    np.testing.assert_allclose(surface_log_evidence([stats[0][0]], [20], log_z[:1], MODEL), log_z[0])
+    # drags loaded from a map saved before their means were kept: each counts on its own
+    np.testing.assert_allclose(surface_log_evidence([np.nan, np.nan], [0, 0], log_z, MODEL), log_z.sum(axis=0))
+
+
 def calibration_error(rho_model: float, rng: np.random.Generator, trials: int = 3000) -> float:
-    """Drags simulated from the model's own classes (spot means, AR(1) at the model's rho): the largest gap,
-    over bins of the predicted probability of the top class, between prediction and frequency."""
-    model = TouchModel(MODEL.a, MODEL.tau2, MODEL.sigma2, np.zeros(LIB.k), np.full(LIB.k, 1e6), rho_model)
+    """Drags simulated from the model's own classes (one level per surface, spot means around it, AR(1) at the
+    model's rho): the largest gap, over bins of the predicted probability of the top class, between
+    prediction and frequency."""
+    model = TouchModel(MODEL.a, MODEL.tau2, MODEL.shared, MODEL.sigma2, np.zeros(LIB.k), np.full(LIB.k, 1e6),
+                       rho_model)
     k = LIB.k
     prior = np.full(k, 1.0 / k)
     pred, hit = [], []
     for _ in range(trials):
         z = rng.integers(k)
-        log_l = np.zeros(k)
-        for _ in range(2):  # two drags at two spots
-            spot = rng.normal(MODEL.a[z], math.sqrt(MODEL.tau2[z]))
-            log_l += drag_log_evidence(ar1(rng, 20, spot, math.sqrt(MODEL.sigma2[z]), MODEL.rho, 1)[0], model)
+        level = rng.normal(MODEL.a[z], math.sqrt(MODEL.shared[z]))
+        drags = [ar1(rng, 20, rng.normal(level, math.sqrt(MODEL.tau2[z])), math.sqrt(MODEL.sigma2[z]), MODEL.rho,
+                     1)[0] for _ in range(2)]  # two drags at two spots
+        log_l = surface_log_evidence([d.mean() for d in drags], [20, 20],
+                                     [drag_log_evidence(d, model) for d in drags], model)
         q = segment_posterior(prior, log_l)
         pred.append(q.max())
         hit.append(q.argmax() == z)
@@ -107,11 +157,12 @@ def test_agreement_equals_exact_enumeration_of_class_assignments():
     k, m = 4, 3
     prior = rng.dirichlet(np.ones(k))
     log_z = rng.normal(0, 3, (m, k))
-    shared = sum(prior[j] * math.exp(log_z[:, j].sum()) for j in range(k))
+    together = log_z.sum(axis=0) + rng.normal(0, 1, k)  # the drags' joint evidence under each class
+    shared = sum(prior[j] * math.exp(together[j]) for j in range(k))
     separate = sum(math.prod(prior[z] * math.exp(log_z[d, z]) for d, z in enumerate(zs))
                    for zs in itertools.product(range(k), repeat=m))  # every assignment of a class per drag
-    assert agreement(prior, log_z) == pytest.approx(math.log(shared / separate), abs=1e-9)
-    assert agreement(prior, log_z[:1]) == pytest.approx(0.0, abs=1e-12)
+    assert agreement(prior, together, log_z) == pytest.approx(math.log(shared / separate), abs=1e-9)
+    assert agreement(prior, log_z[0], log_z[:1]) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_segment_posterior_is_bayes_rule_over_the_shared_class():
@@ -174,7 +225,7 @@ def test_a_mask_over_pieces_of_three_segments_takes_the_largest_instead_of_start
     masks ended in 47 segments, the grass floor in some 40 pieces)."""
     from fusion.segments import Segments
 
-    table = Segments(LIB.k)
+    table = Segments(LIB.k, MODEL)
     a, b, c, d = table.new_ids(4).tolist()
     segment = np.repeat([a, b, c, 0], [40, 35, 25, 30])  # 100 labelled voxels in view, 30 not yet
     mapping = table.associate(np.full(len(segment), 7), segment)
@@ -211,7 +262,7 @@ def test_masks_over_two_segments_that_look_like_different_classes_do_not_merge_t
     from fusion.segments import Segments
 
     def votes(looks_b: list[tuple[int, int]]) -> Segments:
-        table = Segments(LIB.k)
+        table = Segments(LIB.k, MODEL)
         a, b = table.new_ids(2).tolist()
         for n_b, look_b in looks_b:
             segment = np.repeat([a, b], [100, n_b])
@@ -224,7 +275,7 @@ def test_masks_over_two_segments_that_look_like_different_classes_do_not_merge_t
     slivers = [(50, 5), (50, 5)] + [(2, 3)] * (MERGE_VOTES - 2)  # then frames that see 2 voxels of its rim
     table = votes(slivers)
     assert table.votes[(1, 2)] == MERGE_VOTES and table.resolve(np.array([2]))[0] == 2
-    loaded = Segments.from_arrays(LIB.k, table.to_arrays())
+    loaded = Segments.from_arrays(LIB.k, table.to_arrays(), MODEL)
     assert np.array_equal(loaded.vote_looks[(1, 2)], table.vote_looks[(1, 2)])
 
 
@@ -284,6 +335,69 @@ def test_three_drags_correct_the_whole_board_and_later_frames_do_not_wash_it_out
     assert board_share(m, seq, "wood") >= 0.9
     camouflaged_board(m, frames[:1], seq, repeat=50)  # 50 more frames of the same view, still fooled
     assert board_share(m, seq, "wood") >= 0.9
+
+
+def test_a_saved_map_keeps_its_drags_statistics_and_an_older_map_counts_each_drag_alone(tmp_path):
+    """Each drag's mean and sample count travel in map.npz, so a reloaded map gives its surfaces the same joint
+    evidence; a map saved before they were kept loads with each drag's evidence on its own; a drag's mean
+    without a count, or a count of 0 with a mean, is a damaged file."""
+    import json
+
+    from fusion.store import load_map, save_map
+    from inference.errors import InputError
+
+    seq, frames = board()
+    m = SemanticMap(LIB, voxel_size=0.02)
+    camouflaged_board(m, frames, seq)
+    seg, _, voxels = voxel_segments(m)
+    wood_id = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    segment = int(np.bincount(object_segments(m, seq)[wood_id]).argmax())
+    candidates = voxels[seg == segment]
+    runs = [r for r in heldout_samples("wood") if len(r) >= 20]
+    for v, run in zip(candidates[[0, len(candidates) // 2]], runs):
+        assert m.probe_point(v * 0.02, run[:20]).mode == "segment"
+    table = m.segments
+    loaded = load_map(save_map(m, tmp_path / "map.npz")).segments
+    np.testing.assert_array_equal(loaded.drag_mean, table.drag_mean)
+    np.testing.assert_array_equal(loaded.drag_n, [20, 20])
+    (key, together), = table.surface_evidence().items()
+    np.testing.assert_allclose(loaded.surface_evidence()[key], together)
+    assert not np.allclose(together, table.drag_log_z.sum(axis=0))
+    with np.load(tmp_path / "map.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(tmp_path / "old.npz", **{k: v for k, v in arrays.items() if k not in ("drag_mean", "drag_n")})
+    old = load_map(tmp_path / "old.npz").segments
+    assert np.isnan(old.drag_mean).all()
+    np.testing.assert_allclose(old.surface_evidence()[key], table.drag_log_z.sum(axis=0))
+    for name, bad in (("drag_n", {"drag_n": np.array([20, 0])}), ("count", {"drag_n": None})):
+        np.savez(tmp_path / f"{name}.npz", **{k: v for k, v in {**arrays, **bad}.items() if v is not None})
+        with pytest.raises(InputError, match="drag records are damaged"):
+            load_map(tmp_path / f"{name}.npz")
+    assert json.loads(arrays["meta"].tobytes())["format"] == "touchmap-map"
+
+
+def test_an_object_of_an_unmeasured_material_answers_every_drag_with_its_one_level():
+    """The simulated world gives a painted wall one friction level (drawn from its broad prior the first time
+    it is touched) and each drag that level moved by its spot and noise; another wall draws its own."""
+    from fusion.robot import SimulatedProbe
+
+    class Walls(SimulatedProbe):
+        def _touched(self, points):  # instance 1 and 2: painted walls; 3: plywood
+            inst = np.array([int(np.reshape(points, (-1, 3))[0, 0])])
+            kind = LIB.index("plywood") if inst[0] == 3 else LIB.index("painted_wall")
+            return np.array([kind]), inst, np.zeros(1)
+
+    class Scene:
+        library = LIB
+
+    world = Walls(Scene(), None)
+    rng = np.random.default_rng(0)
+    means = {i: [world(np.array([i, 0.0, 0.0]), rng).mean() for _ in range(30)] for i in (1, 2, 3)}
+    assert sorted(world._levels) == [1, 2]
+    for i in (1, 2):
+        assert np.std(means[i]) < 0.06  # spot and noise, not the prior's 0.2
+        assert abs(np.mean(means[i]) - world._levels[i]) < 0.03
+    assert abs(world._levels[1] - world._levels[2]) > 1e-6
 
 
 def test_drags_that_disagree_fall_back_to_their_contacts():

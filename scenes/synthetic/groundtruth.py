@@ -3,8 +3,10 @@
 Friction of a measured material: one of its held-out runs (``inference.library.heldout_samples``, contiguous
 stretches of one drag, never used to fit the priors) is picked at random; the instance's friction is that
 run's mean and its probe reads ``PROBE_SAMPLES`` consecutive values of it. An unmeasured material (no data)
-draws its friction from its broad prior N(mean, std^2), clipped at ``MIN_FRICTION``, and its probe reads that
-value plus independent noise of ``UNMEASURED_RUN_STD``, the median within-run std of the measured runs.
+draws its friction, one level for the whole instance (one wall is one paint), from its broad prior
+N(mean, std^2), clipped at ``MIN_FRICTION`` (``instance_level``); a probe on it reads that level moved by the
+spot's own offset, N(0, ``UNMEASURED_SPOT_STD``^2), plus independent noise of ``UNMEASURED_RUN_STD``, the
+median std of the measured runs' means and within them.
 """
 from __future__ import annotations
 
@@ -20,13 +22,21 @@ PROBE_SAMPLES = 20
 PROBE_RADIUS = 0.03
 MIN_FRICTION = 0.05
 UNMEASURED_RUN_STD = 0.045
+UNMEASURED_SPOT_STD = 0.04
+"""The median, over the measured classes, of the std of their held-out runs' means (0.040)."""
 _GRID = 15
 _STANDOFF = 0.15
 
 
-def friction_truth(material: Material, rng: np.random.Generator,
-                   n_samples: int = PROBE_SAMPLES) -> tuple[float, np.ndarray]:
-    """(friction, probe samples) for one instance of ``material`` (see the module docstring)."""
+def instance_level(material: Material, rng: np.random.Generator) -> float:
+    """The friction level of one instance of an unmeasured ``material``: drawn from its prior, clipped."""
+    return max(float(rng.normal(material.friction.mean, material.friction.std)), MIN_FRICTION)
+
+
+def friction_truth(material: Material, rng: np.random.Generator, n_samples: int = PROBE_SAMPLES,
+                   level: float | None = None) -> tuple[float, np.ndarray]:
+    """(friction, probe samples) of one drag on an instance of ``material`` (see the module docstring); an
+    unmeasured material's instance has the friction ``level`` (drawn here when None: a new instance)."""
     if material.measured:
         runs = [r for r in heldout_samples(material.name) if len(r) >= n_samples]
         if not runs:
@@ -34,9 +44,9 @@ def friction_truth(material: Material, rng: np.random.Generator,
         run = runs[int(rng.integers(len(runs)))]
         start = int(rng.integers(len(run) - n_samples + 1))
         return float(np.mean(run)), np.asarray(run[start:start + n_samples], dtype=np.float64)
-    prior = material.friction
-    friction = max(float(rng.normal(prior.mean, prior.std)), MIN_FRICTION)
-    samples = np.maximum(friction + rng.normal(0.0, UNMEASURED_RUN_STD, n_samples), 0.0)
+    friction = instance_level(material, rng) if level is None else level
+    spot = friction + float(rng.normal(0.0, UNMEASURED_SPOT_STD))
+    samples = np.maximum(spot + rng.normal(0.0, UNMEASURED_RUN_STD, n_samples), 0.0)
     return friction, samples
 
 
