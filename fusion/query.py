@@ -13,6 +13,8 @@ interpolates the TSDF (and its gradient) for probes.
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -33,6 +35,8 @@ if TYPE_CHECKING:
 CORNERS = np.array([[i, j, l] for l in (0, 1) for j in (0, 1) for i in (0, 1)], dtype=np.int64)
 """The 8 corner offsets of a voxel cell (x fastest)."""
 CHUNK = 32768
+QUERY_THREADS = min(4, os.cpu_count() or 1)
+"""Threads that answer the chunks of a large compiled query (its kernels release the GIL)."""
 EVIDENCE_FLOOR = 1e-3
 
 
@@ -127,7 +131,8 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     one pass over each point's 8 voxels, their rows found in the map's ``block_table``; on the room mesh's
     million vertices the query took 4-5 s when the corners were found in numpy and Open3D's hash map);
     points near probed voxels, touched maps and other devices take the numpy reference, which
-    ``compiled=False`` forces. Both agree to float32 rounding (tested)."""
+    ``compiled=False`` forces. Both agree to float32 rounding (tested). The compiled path answers a large
+    query's chunks on ``QUERY_THREADS`` threads (the room mesh's 1.36 M vertices: 0.8 -> 0.5 s)."""
     points = as_points(points)
     table = smap.block_table() if compiled and compiles(smap) else None
 
@@ -142,10 +147,20 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     # joined (twice the result's size at once: 240 MB for a room mesh's vertices)
     out = {name: np.empty((len(points), *a.shape[1:]), dtype=a.dtype)
            for name, a in ((f, getattr(first, f)) for f in QueryResult.__dataclass_fields__)}
-    for i in range(0, len(points), CHUNK):
-        part = first if i == 0 else chunk(i)
+
+    def fill(i: int, part: QueryResult | None = None) -> None:
+        part = part or chunk(i)
         for name, a in out.items():
             a[i:i + CHUNK] = getattr(part, name)
+
+    fill(0, first)
+    rest = range(CHUNK, len(points), CHUNK)
+    if table is None or QUERY_THREADS == 1:
+        for i in rest:
+            fill(i)
+    else:
+        with ThreadPoolExecutor(max_workers=QUERY_THREADS) as pool:
+            list(pool.map(fill, rest))
     return QueryResult(**out)
 
 

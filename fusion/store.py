@@ -17,7 +17,8 @@ Contents (format ``touchmap-map``, version ``FORMAT_VERSION``; versions 2 and 3 
   ``ng_gamma`` (m, k) float32;
 - the segment table and the drag records (``SEGMENT_ARRAYS``; the voxels' ids are the ``segment`` attribute);
   optional ``seg_vote_looks`` (v, 2, k) int64, the looks tallied for each pair of ``seg_votes``
-  (``fusion.segments.looks_alike``; a file without it loads with none);
+  (``fusion.segments.looks_alike``; a file without it loads with none), and ``DRAG_STATISTICS``, each drag's
+  mean and sample count (a file without them loads with each drag's evidence on its own);
 - ``cameras`` (c, 4, 4) float64: the camera-to-world pose of each integrated frame (``SemanticMap.cameras``),
   which pictures of the map look from. Optional: a file without it loads with no cameras.
 

@@ -107,12 +107,14 @@ def test_compiled_query_equals_the_numpy_reference_at_vertices_and_around_them(c
     same_beliefs({f: getattr(a, f) for f in fields}, {f: getattr(b, f) for f in fields}, a.label, b.label, b.probs)
 
 
-def test_a_query_over_many_chunks_is_the_queries_of_its_points_one_chunk_each(cone_map, monkeypatch):
+@pytest.mark.parametrize("threads", [1, 3])
+def test_a_query_over_many_chunks_is_the_queries_of_its_points_one_chunk_each(cone_map, monkeypatch, threads):
     from fusion import query as Q
 
     v = cone_map.extract_mesh().vertices.astype(np.float64)
     pts = np.concatenate([v[::97], np.random.default_rng(5).uniform(-1, 1, (40, 3))])
     monkeypatch.setattr(Q, "CHUNK", 7)
+    monkeypatch.setattr(Q, "QUERY_THREADS", threads)
     whole = Q.query(cone_map, pts)
     for i in range(0, len(pts), 5):  # parts that straddle the chunks' ends
         part = Q.query(cone_map, pts[i:i + 5])
