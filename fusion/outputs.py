@@ -46,7 +46,7 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     smap = run.map
     release_freed_memory()  # what fusion freed, before the export allocates on top of it
     t0 = time.perf_counter()
-    with one_blas_thread(), ThreadPoolExecutor(max_workers=2) as pool:
+    with one_blas_thread(), ThreadPoolExecutor(max_workers=4) as pool:
         # The map is only read from here on. map.npz (zlib and array copies), the map's tallies (numpy) and the
         # picture (VTK) release the GIL for most of their work: they run beside the mesh and its PLYs
         # (fusion.blas: without OpenBLAS's spinning threads).
@@ -59,10 +59,10 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
             mesh_panel(friction, smap.library, "friction mean", "friction"),
             mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
             out / "render.png", cameras=smap.cameras) if render and len(mesh.triangles) else None
-        write_ply(out / "mesh.ply", mesh)
-        write_ply(out / "mesh_friction.ply", friction)
+        plys = [pool.submit(write_ply, out / name, m) for name, m in (("mesh.ply", mesh),
+                                                                       ("mesh_friction.ply", friction))]
         accuracy = mesh_label_accuracy(run, mesh)  # numpy, beside the picture that VTK draws without the GIL
-        for job in (saved, picture):
+        for job in (saved, picture, *plys):
             if job is not None:
                 job.result()
         counted = tallies.result()

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import open3d.core as o3c
+from isal import isal_zlib
 
 from inference.errors import InputError
 from inference.library import library_from_dict
@@ -64,7 +65,9 @@ COMPACT = {"weight": ("<u2",), "tsdf": ("<f2",), "color": ("<u2", "<f2")}
 OLD_COLOR_UNIT = 255.0 * COLOR_UNIT
 """Stored colour of versions 2 and 3 (RGB / 255) times this is the grid's."""
 DEFLATE_LEVEL = 1
-"""zlib level of deflated members: beta rows shrink about 20x at level 1, at 200 MB/s here."""
+"""Deflate level of deflated members, by ISA-L (``isal``): the room's beta rows of an ``onnx`` run (127 MiB)
+deflate to the same size as by zlib at level 1 (59 MiB as one stream), in 0.38 s against zlib's 2.6 s here;
+any inflater (``np.load``'s zlib) reads them."""
 STORED = ("color",)
 """Members stored, not deflated, besides float16 ones: the room's colour rows (36.7 MiB, image noise in their
 low bits) deflated to 31.1 MiB in 1.3 s, half of saving its map (2.8 -> 1.8 s alone; the whole export,
@@ -166,10 +169,13 @@ def _write_npz(f: Any, arrays: dict[str, np.ndarray | _UsedRows]) -> None:
                          allowZip64=True) as zf:
         for name, arr in arrays.items():
             info: str | zipfile.ZipInfo = f"{name}.npy"
-            if arr.dtype == np.float16 or name in STORED:
+            deflated = not (arr.dtype == np.float16 or name in STORED)
+            if not deflated:
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
                 info.compress_type = zipfile.ZIP_STORED
             with zf.open(info, "w", force_zip64=True) as member:
+                if deflated:  # zipfile's zlib deflater replaced by ISA-L's (a raw deflate stream all the same)
+                    member._compressor = isal_zlib.compressobj(DEFLATE_LEVEL, isal_zlib.DEFLATED, -15)
                 if isinstance(arr, _UsedRows):
                     np.lib.format.write_array_header_1_0(member, {
                         "descr": np.lib.format.dtype_to_descr(arr.dtype), "fortran_order": False,

@@ -669,24 +669,35 @@ def test_a_compact_map_loads_to_the_same_map(tmp_path):
 
 def test_map_files_store_what_does_not_compress_and_deflate_the_rest(tmp_path):
     """Colour rows (image noise in their low bits) and float16 rows are stored as they are, the members that
-    shrink (beta, weight, masks, tables) deflated: the room's colour cost half of saving its map to deflate
-    by 15%."""
+    shrink (beta, weight, masks, tables) deflated (by ISA-L), every member read back by the standard library's
+    zlib with its CRC right: the room's colour cost half of saving its map to deflate by 15%."""
     import zipfile
 
     with zipfile.ZipFile(save_map(noisy_map(), tmp_path / "map.npz")) as zf:
         method = {i.filename[:-4]: i.compress_type for i in zf.infolist()}
+        assert zf.testzip() is None
     assert {n for n, c in method.items() if c == zipfile.ZIP_STORED} == {"color", "tsdf"}
     assert method["beta"] == method["weight"] == method["beta_mask"] == zipfile.ZIP_DEFLATED
 
 
+def members(path) -> dict[str, bytes]:
+    """A map file's members, inflated (ISA-L's deflate streams depend on how the data was fed to them)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        return {name: zf.read(name) for name in zf.namelist()}
+
+
 def test_saving_holds_a_chunk_of_the_rows_not_all_of_them(tmp_path, monkeypatch):
     """save_map finds the used rows in one pass and writes them in a second, a chunk of blocks at a time: the
-    memory it allocates (numpy's, traced) stays well below the rows it writes, and the file is the same."""
+    memory it allocates (numpy's, traced) stays well below the rows it writes, and the file holds the same
+    members; one map saved twice is the same file."""
     import tracemalloc
 
     from fusion import store
     m = noisy_map()
     whole = save_map(m, tmp_path / "whole.npz").read_bytes()
+    assert save_map(m, tmp_path / "again.npz").read_bytes() == whole
     with np.load(tmp_path / "whole.npz") as z:
         rows = sum(z[name].nbytes for name in m.channels)
     monkeypatch.setattr(store, "CHUNK_BLOCKS", 4)
@@ -696,13 +707,13 @@ def test_saving_holds_a_chunk_of_the_rows_not_all_of_them(tmp_path, monkeypatch)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert path.read_bytes() == whole
+    assert members(path) == members(tmp_path / "whole.npz")
     assert peak < 0.5 * rows, (peak, rows)
     odd = build(voxel_size=0.04, block_resolution=5)  # 125 voxels a block: chunks' masks end mid-byte
     monkeypatch.setattr(store, "CHUNK_BLOCKS", 512)
-    whole = save_map(odd, tmp_path / "odd_whole.npz").read_bytes()
+    whole = members(save_map(odd, tmp_path / "odd_whole.npz"))
     monkeypatch.setattr(store, "CHUNK_BLOCKS", 8)
-    assert save_map(odd, tmp_path / "odd.npz").read_bytes() == whole
+    assert members(save_map(odd, tmp_path / "odd.npz")) == whole
     sa, sb = voxel_table(odd), voxel_table(load_map(tmp_path / "odd.npz"))
     assert np.array_equal(sa["beta"], sb["beta"]) and np.array_equal(sa["weight"], sb["weight"])
 
