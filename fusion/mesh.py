@@ -35,18 +35,25 @@ _DTYPES = {"label": np.uint8, "segment": np.int32}
 UNKNOWN_COLOR = (64, 64, 64)
 """Colour of vertices without class evidence in the class colouring: a dark grey, apart from concrete's (150) and
 the other library colours."""
-_RAMP = np.array([[40, 20, 90], [45, 90, 150], [30, 150, 140], [100, 200, 90], [245, 225, 50]], dtype=np.float64)
+_RAMP = np.array([[40, 20, 90], [45, 90, 150], [30, 150, 140], [100, 200, 90], [245, 225, 50]], dtype=np.float32)
 """Dark violet -> blue -> teal -> green -> yellow: light increases monotonically, readable in grey."""
 
 
 def ramp(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """(n, 3) uint8 colours of values on the ramp, lo -> first colour, hi -> last (clipped; NaN -> grey)."""
-    v = np.asarray(values, dtype=np.float64)
-    t = np.clip((v - lo) / (hi - lo), 0.0, 1.0) * (len(_RAMP) - 1)
-    i = np.minimum(np.floor(np.nan_to_num(t)).astype(np.int64), len(_RAMP) - 2)
-    f = (np.nan_to_num(t) - i)[:, None]
-    out = (_RAMP[i] * (1 - f) + _RAMP[i + 1] * f).round().astype(np.uint8)
-    out[~np.isfinite(v)] = 128
+    """(n, 3) uint8 colours of values on the ramp, lo -> first colour, hi -> last (clipped; NaN -> grey). In
+    float32, a channel at a time (a room mesh's 1.36 M vertices: 0.06 s, 0.12-0.2 s in float64 (n, 3) at once;
+    9 of them a level apart)."""
+    v = np.asarray(values, dtype=np.float32)
+    bad = ~np.isfinite(v)
+    t = np.clip((v - np.float32(lo)) * np.float32((len(_RAMP) - 1) / (hi - lo)), 0.0, len(_RAMP) - 1)
+    t[bad] = 0.0
+    i = np.minimum(t.astype(np.intp), len(_RAMP) - 2)
+    f = t - i
+    out = np.empty((len(t), 3), dtype=np.uint8)
+    for c in range(3):
+        start = _RAMP[:, c][i]
+        out[:, c] = np.rint(start + (_RAMP[:, c][i + 1] - start) * f)
+    out[bad] = 128
     return out
 
 

@@ -39,8 +39,6 @@ TRUTH_TOLERANCE_VOXELS = 3
 
 def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> dict:
     """Write the run's files into ``folder`` (created if missing); returns the summary written."""
-    from fusion.render import mesh_panel, render_panels
-
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     smap = run.map
@@ -53,12 +51,8 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
         saved = pool.submit(save_map, smap, out / "map.npz")
         tallies = pool.submit(_tallies_then_warm_up, smap, render)
         mesh = smap.extract_mesh("class")
+        picture = pool.submit(_picture, smap, mesh, out / "render.png") if render and len(mesh.triangles) else None
         friction = recolor(mesh, "friction", smap.library.colors())
-        picture = pool.submit(render_panels, [
-            mesh_panel(mesh, smap.library, "material (class)"),
-            mesh_panel(friction, smap.library, "friction mean", "friction"),
-            mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
-            out / "render.png", cameras=smap.cameras) if render and len(mesh.triangles) else None
         plys = [pool.submit(write_ply, out / name, m) for name, m in (("mesh.ply", mesh),
                                                                        ("mesh_friction.ply", friction))]
         accuracy = mesh_label_accuracy(run, mesh)  # numpy, beside the picture that VTK draws without the GIL
@@ -71,6 +65,17 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     result = summary(run, mesh, counted, accuracy, time.perf_counter() - t0)
     atomic_write(out / "summary.json", lambda f: f.write((json.dumps(result, indent=1) + "\n").encode()))
     return result
+
+
+def _picture(smap: "SemanticMap", mesh: SemanticMesh, path: Path) -> Path:
+    """render.png: the class, friction and colour panels of ``mesh``, seen from the map's cameras (started as
+    soon as the mesh is there: its panels are made in this job, beside the PLYs)."""
+    from fusion.render import mesh_panel, render_panels
+
+    return render_panels([mesh_panel(mesh, smap.library, "material (class)"),
+                          mesh_panel(mesh, smap.library, "friction mean", "friction"),
+                          mesh_panel(recolor(mesh, "rgb", smap.library.colors()), smap.library, "colour", "rgb")],
+                         path, cameras=smap.cameras)
 
 
 def _tallies_then_warm_up(smap: "SemanticMap", render: bool) -> dict:
