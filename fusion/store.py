@@ -70,7 +70,7 @@ deflate to the same size as by zlib at level 1 (59 MiB as one stream), in 0.38 s
 any inflater (``np.load``'s zlib) reads them."""
 STORED = ("color",)
 """Members stored, not deflated, besides float16 ones: the room's colour rows (36.7 MiB, image noise in their
-low bits) deflated to 31.1 MiB in 1.3 s, half of saving its map (2.8 -> 1.8 s alone; the whole export,
+low bits) deflated to 31.1 MiB in 1.3 s by zlib (before ISA-L), half of saving its map (2.8 -> 1.8 s alone; the whole export,
 three runs each in one process: 6.1-6.9 -> 5.4-6.3 s); stored, its map.npz is 53 -> 61 MB."""
 CHUNK_BLOCKS = 512
 """Blocks read per step when saving (16 MB of the room's beta rows); a multiple of 8, so that a chunk's
