@@ -317,6 +317,17 @@ def board_share(m: SemanticMap, seq, name: str) -> float:
     return float(np.mean(mesh.properties["label"][sel] == LIB.index(name)))
 
 
+def fooled_board() -> tuple[SemanticMap, object, int, np.ndarray]:
+    """The board scene mapped with the board seen as rocks: (map, sequence, the board's segment, its voxels)."""
+    seq, frames = board()
+    m = SemanticMap(LIB, voxel_size=0.02)
+    camouflaged_board(m, frames, seq)
+    seg, _, voxels = voxel_segments(m)
+    wood_id = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
+    segment = int(np.bincount(object_segments(m, seq)[wood_id]).argmax())
+    return m, seq, segment, voxels[seg == segment]
+
+
 def test_three_drags_correct_the_whole_board_and_later_frames_do_not_wash_it_out():
     seq, frames = board()
     m = SemanticMap(LIB, voxel_size=0.02)
@@ -346,13 +357,7 @@ def test_a_saved_map_keeps_its_drags_statistics_and_an_older_map_counts_each_dra
     from fusion.store import load_map, save_map
     from inference.errors import InputError
 
-    seq, frames = board()
-    m = SemanticMap(LIB, voxel_size=0.02)
-    camouflaged_board(m, frames, seq)
-    seg, _, voxels = voxel_segments(m)
-    wood_id = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
-    segment = int(np.bincount(object_segments(m, seq)[wood_id]).argmax())
-    candidates = voxels[seg == segment]
+    m, seq, segment, candidates = fooled_board()
     runs = [r for r in heldout_samples("wood") if len(r) >= 20]
     for v, run in zip(candidates[[0, len(candidates) // 2]], runs):
         assert m.probe_point(v * 0.02, run[:20]).mode == "segment"
@@ -401,13 +406,7 @@ def test_an_object_of_an_unmeasured_material_answers_every_drag_with_its_one_lev
 
 
 def test_drags_that_disagree_fall_back_to_their_contacts():
-    seq, frames = board()
-    m = SemanticMap(LIB, voxel_size=0.02)
-    camouflaged_board(m, frames, seq)
-    seg, _, voxels = voxel_segments(m)
-    wood_id = next(o["id"] for o in seq.instances if o["name"] == "wooden board")
-    segment = int(np.bincount(object_segments(m, seq)[wood_id]).argmax())
-    candidates = voxels[seg == segment]
+    m, seq, segment, candidates = fooled_board()
     ice = [r for r in heldout_samples("ice") if len(r) >= 20][0][:20]
     wood = [r for r in heldout_samples("wood") if len(r) >= 20][0][:20]
     first = m.probe_point(candidates[0] * 0.02, wood)
