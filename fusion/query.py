@@ -132,7 +132,8 @@ def query(smap: "SemanticMap", points: Any, compiled: bool = True) -> QueryResul
     million vertices the query took 4-5 s when the corners were found in numpy and Open3D's hash map);
     points near probed voxels, touched maps and other devices take the numpy reference, which
     ``compiled=False`` forces. Both agree to float32 rounding (tested). The compiled path answers a large
-    query's chunks on ``QUERY_THREADS`` threads (the room mesh's 1.36 M vertices: 0.8 -> 0.5 s)."""
+    query's chunks on ``QUERY_THREADS`` threads (the room mesh's 1.36 M vertices alone: 1.19 -> 0.62 s on two
+    cores; inside the export, where the other core is busy, no gain was measured)."""
     points = as_points(points)
     table = smap.block_table() if compiled and compiles(smap) else None
 

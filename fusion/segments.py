@@ -208,22 +208,23 @@ class Segments:
         (``inference.touch.agreement`` >= ``DISAGREE``); with no ``look``, whether every surface's do."""
         if look is None:
             return all(self.agrees(segment, int(c)) for c in np.unique(self.drag_look[self.drags_of(segment)]))
-        d = self.drags_of(segment, look)
-        return len(d) <= 1 or agreement(self.drag_prior[d[0]], self._together(d), self.drag_log_z[d]) >= DISAGREE
+        return self._surface(self.drags_of(segment, look))[1]
 
-    def _together(self, d: np.ndarray) -> np.ndarray:
-        """(k,) the evidence of drags ``d`` of one surface together (``surface_log_evidence``)."""
-        return surface_log_evidence(self.drag_mean[d], self.drag_n[d], self.drag_log_z[d], self.model)
+    def _surface(self, d: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(the evidence of drags ``d`` of one surface together (``surface_log_evidence``), whether they agree)."""
+        together = surface_log_evidence(self.drag_mean[d], self.drag_n[d], self.drag_log_z[d], self.model)
+        return together, len(d) <= 1 or agreement(self.drag_prior[d[0]], together, self.drag_log_z[d]) >= DISAGREE
 
     def surface_evidence(self) -> dict[int, np.ndarray]:
-        """Surface key -> summed drag log evidence, for the surfaces whose drags agree."""
+        """Surface key -> its drags' evidence together, for the surfaces whose drags agree."""
         out: dict[int, np.ndarray] = {}
         if not len(self.drag_segment):
             return out
         keys = self._drag_surfaces()
         for key in np.unique(keys[keys > 0]).tolist():
-            if self.agrees(key // LOOKS, key % LOOKS):
-                out[key] = self._together(np.flatnonzero(keys == key))
+            together, agree = self._surface(np.flatnonzero(keys == key))
+            if agree:
+                out[key] = together
         return out
 
     def evidence(self, segment: np.ndarray, look: np.ndarray,

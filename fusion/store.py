@@ -70,8 +70,8 @@ deflate to the same size as by zlib at level 1 (59 MiB as one stream), in 0.38 s
 any inflater (``np.load``'s zlib) reads them."""
 STORED = ("color",)
 """Members stored, not deflated, besides float16 ones: the room's colour rows (36.7 MiB, image noise in their
-low bits) deflated to 31.1 MiB in 1.3 s by zlib (before ISA-L), half of saving its map (2.8 -> 1.8 s alone; the whole export,
-three runs each in one process: 6.1-6.9 -> 5.4-6.3 s); stored, its map.npz is 53 -> 61 MB."""
+low bits) deflated to 31.1 MiB in 1.3 s by zlib (before ISA-L), half of saving its map (2.8 -> 1.8 s alone;
+the whole export, three runs each in one process: 6.1-6.9 -> 5.4-6.3 s); stored, its map.npz is 53 -> 61 MB."""
 CHUNK_BLOCKS = 512
 """Blocks read per step when saving (16 MB of the room's beta rows); a multiple of 8, so that a chunk's
 voxel mask packs into whole bytes at any block resolution."""
@@ -361,11 +361,12 @@ def _segments(npz: Any, k: int, where: str, model: TouchModel) -> Segments:
             {len(arrays[n]) for n in arrays if n.startswith("drag_")}) > 1:
         raise InputError(f"{where}: the drag records are damaged")
     if "drag_mean" in arrays and "drag_n" in arrays:
-        known = np.isfinite(arrays["drag_mean"])
-        if (np.isinf(arrays["drag_mean"]) | (known & (arrays["drag_n"] < 1)) | (~known & (arrays["drag_n"] != 0))).any():
+        mean, n = arrays["drag_mean"], arrays["drag_n"]
+        known = np.isfinite(mean)
+        if (np.isinf(mean) | (known & (n < 1)) | (~known & (n != 0))).any():
             raise InputError(f"{where}: the drag records are damaged")
     elif "drag_mean" in arrays or "drag_n" in arrays:
-        raise InputError(f"{where}: the drag records are damaged (a drag's mean without its count or back)")
+        raise InputError(f"{where}: the drag records are damaged (drags' means without their counts, or the other way)")
     for name in ("drag_point", "drag_radius", "drag_log_z", "drag_prior"):
         if not np.all(np.isfinite(arrays[name])):
             raise InputError(f"{where}: array {name!r} holds NaN or infinite values")

@@ -20,9 +20,9 @@ Student-t, not a normal)
 (one drag of a measured class: close to the t_{B-1}(a_j, tau_j^2 (1 + 1/B) + sigma_j^2 f) of the spot and the
 estimate's error together). The exact predictive of D drags for a_j and tau_j unknown would also share tau_j's
 uncertainty between them (a multivariate Student-t): three drags far from a class are then less surprising
-together, as if they might share a wider spread than it was measured with, and it corrected one ice object
-seen as flooring less of ten on development maps (0.98 -> 0.64 of its vertices); each drag keeps its own t
-here, as before the level was shared. Each drag's spread
+together, as if they might share a wider spread than it was measured with: on development maps it left one
+ice object seen as flooring at 0.64 of its vertices true instead of 0.98. Each drag keeps its own t here, as
+before the level was shared. Each drag's spread
 
     log s^2 | j ~ N(log E[s^2 | j], 2/nu + omega_j^2),  nu = (n - 1)(1 - rho^2)/(1 + rho^2)
                                           (Bartlett: Var(s^2) = 2 sigma^4 / nu; the log's variance is then
@@ -37,10 +37,11 @@ least variable class). Counting the n samples as independent (rho = 0: f = 1/n, 
 
 A surface s with drags D_1..D_m has L_j = p(m_1..m_m | j) prod_d p(log s_d^2 | j) (``surface_log_evidence``):
 not the product of the drags' Z_j, which would count the uncertainty of the class's level once a drag (three
-20-sample drags at plywood's mean, 0.35-0.37, speak 5.6 nats for plywood against a painted wall, whose level is
-only known to +-0.2, counted drag by drag; one level shared by the wall's three spots makes it 3.0). A voxel of it whose vision
-belief is p_v (eq. 5) has P(z = j) ∝ p_v(j) L_j (``segment_posterior``). Whether the drags share a class at
-all is the Bayes factor of "one class for all drags" against "a class of its own for each" (``agreement``).
+20-sample drags at plywood's mean, 0.35-0.37, speak 5.6 nats for plywood against a painted wall, whose level
+is only known to +-0.2, counted drag by drag; one level shared by the wall's three spots makes it 3.0). A
+voxel of it whose vision belief is p_v (eq. 5) has P(z = j) ∝ p_v(j) L_j (``segment_posterior``). Whether
+the drags share a class at all is the Bayes factor of "one class for all drags" against "a class of its own
+for each" (``agreement``).
 """
 from __future__ import annotations
 

@@ -5,8 +5,8 @@ stretches of one drag, never used to fit the priors) is picked at random; the in
 run's mean and its probe reads ``PROBE_SAMPLES`` consecutive values of it. An unmeasured material (no data)
 draws its friction, one level for the whole instance (one wall is one paint), from its broad prior
 N(mean, std^2), clipped at ``MIN_FRICTION`` (``instance_level``); a probe on it reads that level moved by the
-spot's own offset, N(0, ``UNMEASURED_SPOT_STD``^2), plus independent noise of ``UNMEASURED_RUN_STD``, the
-median std of the measured runs' means and within them.
+spot's own offset, N(0, ``UNMEASURED_SPOT_STD``^2) (the measured classes' median spread between runs), plus
+independent noise of ``UNMEASURED_RUN_STD`` (their median spread within a run).
 """
 from __future__ import annotations
 
