@@ -681,3 +681,179 @@ def view_truth(vertices, todo, T, K, depth, labels, instances, tolerance, unknow
             if with_instances:
                 inst_out[i] = instances[ri, ui]
             todo[i] = False
+
+
+# -- the picture (``fusion.render.cluster``): one vertex per cell ------------------------------------------
+
+@njit(cache=True, nogil=True)
+def cluster_cells(vertices, triangles, lo, cell, dims):  # pragma: no cover - compiled
+    """``fusion.render.cluster``'s reduction over a dense table of its ``dims`` cells (x slowest): each vertex
+    falls in the cell floor((v - lo) / cell), the difference in the dtype of ``vertices`` and ``lo`` and the
+    quotient in float64, as numpy computes it; returns (the first vertex of
+    each occupied cell, in cell order; the triangles over those cells' ranks whose three corners lie in three
+    different cells)."""
+    n = vertices.shape[0]
+    cells = dims[0] * dims[1] * dims[2]
+    first = np.full(cells, n, dtype=np.int64)
+    key = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        a = np.int64(np.floor((vertices[i, 0] - lo[0]) / cell))
+        b = np.int64(np.floor((vertices[i, 1] - lo[1]) / cell))
+        c = np.int64(np.floor((vertices[i, 2] - lo[2]) / cell))
+        k = (a * dims[1] + b) * dims[2] + c
+        key[i] = k
+        if first[k] == n:
+            first[k] = i
+    rank = np.empty(cells, dtype=np.int64)
+    used = 0
+    for k in range(cells):
+        if first[k] < n:
+            rank[k] = used
+            first[used] = first[k]
+            used += 1
+    out = np.empty((triangles.shape[0], 3), dtype=np.int64)
+    m = 0
+    for t in range(triangles.shape[0]):
+        p = rank[key[triangles[t, 0]]]
+        q = rank[key[triangles[t, 1]]]
+        r = rank[key[triangles[t, 2]]]
+        if p != q and q != r and p != r:
+            out[m, 0], out[m, 1], out[m, 2] = p, q, r
+            m += 1
+    return first[:used].copy(), out[:m].copy()
+
+
+# -- the surface (``fusion.marching``): marching cubes over the map's blocks --------------------------------
+
+@njit(cache=True, nogil=True, inline="always")
+def _nb_row(nb, buf, j, x, y, z, res):  # pragma: no cover - compiled
+    """The grid row of local voxel (x, y, z) of block ``j`` (each in -1..res, one step into the neighbour
+    blocks), or -1 where that block is not allocated; ``nb`` (m, 27) the list positions of each block's
+    neighbours, (dx + 1) + 3 (dy + 1) + 9 (dz + 1)."""
+    dx = np.int64(x >= res) - np.int64(x < 0)
+    dy = np.int64(y >= res) - np.int64(y < 0)
+    dz = np.int64(z >= res) - np.int64(z < 0)
+    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
+    if p < 0:
+        return np.int64(-1)
+    return buf[p] * res * res * res + (x - dx * res) + res * (y - dy * res) + res * res * (z - dz * res)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gradient(tsdf, nb, buf, j, x, y, z, res, n):  # pragma: no cover - compiled
+    """Central differences of the TSDF at local voxel (x, y, z) of block ``j`` into ``n``, each axis only where
+    both its neighbours' blocks are allocated (``n`` keeps what it held otherwise, as Open3D's does)."""
+    for a in range(3):
+        p = _nb_row(nb, buf, j, x + (a == 0), y + (a == 1), z + (a == 2), res)
+        q = _nb_row(nb, buf, j, x - (a == 0), y - (a == 1), z - (a == 2), res)
+        if p >= 0 and q >= 0:
+            n[a] = tsdf[p] - tsdf[q]
+
+
+@njit(cache=True, nogil=True)
+def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_size, edges, tri_table,
+                   edge_mask):  # pragma: no cover - compiled
+    """Open3D's ``VoxelBlockGrid.extract_triangle_mesh`` over the blocks ``buf`` (grid buffer indices, keys
+    ``keys``, neighbours ``nb`` as ``_nb_row`` takes them), in their order, without the GIL. A voxel's cube
+    spans it and its 7 forward neighbours; it counts only where all 8 are allocated with weight above
+    ``threshold``, corner c (offset (c & 1, c >> 1 & 1, c >> 2 & 1)) inside where its TSDF < 0. Each edge
+    crossed (``edge_mask`` of the cube's code; ``edges`` (12, 4): the edge's owner voxel offset and axis) has
+    one vertex, owned by the voxel it starts from: at ratio r = -t_o / (t_e - t_o) along it, at voxel_size
+    (x + r) in its axis; its normal the TSDF's central differences at both ends, interpolated and normalised
+    (+1e-5); its colour theirs interpolated, / 255. ``tri_table`` (256, 16) lists each code's triangles as
+    edges. Returns (vertices, triangles, normals, colours), vertices in block, voxel (x fastest) and axis
+    order."""
+    m = buf.shape[0]
+    r3 = res * res * res
+    code = np.zeros(m * r3, dtype=np.uint8)
+    owns = np.zeros(m * r3, dtype=np.uint8)  # bit a: the voxel owns a vertex on its edge along axis a
+    n_tri = 0
+    for j in range(m):
+        for v in range(r3):
+            x, y, z = v % res, (v // res) % res, v // (res * res)
+            c = 0
+            valid = True
+            for k in range(8):
+                row = _nb_row(nb, buf, j, x + (k & 1), y + ((k >> 1) & 1), z + ((k >> 2) & 1), res)
+                if row < 0 or not np.float32(weight[row, 0]) > threshold:
+                    valid = False
+                    break
+                if tsdf[row] < 0:
+                    c |= 1 << k
+            if not valid or c == 0 or c == 255:
+                continue
+            code[j * r3 + v] = c
+            for t in range(0, 16, 3):
+                if tri_table[c, t] < 0:
+                    break
+                n_tri += 1
+            for e in range(12):
+                if edge_mask[c] & (1 << e):
+                    ox, oy, oz = x + edges[e, 0], y + edges[e, 1], z + edges[e, 2]
+                    dx, dy, dz = np.int64(ox >= res), np.int64(oy >= res), np.int64(oz >= res)
+                    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
+                    owns[p * r3 + (ox - dx * res) + res * (oy - dy * res) + res * res * (oz - dz * res)] |= \
+                        1 << edges[e, 3]
+    first = np.empty(m * r3, dtype=np.int32)
+    n_vert = 0
+    for i in range(m * r3):
+        first[i] = n_vert
+        o = owns[i]
+        n_vert += (o & 1) + ((o >> 1) & 1) + ((o >> 2) & 1)
+    vertices = np.empty((n_vert, 3), dtype=np.float32)
+    normals = np.empty((n_vert, 3), dtype=np.float32)
+    colors = np.empty((n_vert, 3), dtype=np.float32)
+    no = np.zeros(3, dtype=np.float32)
+    ne = np.zeros(3, dtype=np.float32)
+    for j in range(m):
+        for v in range(r3):
+            o = owns[j * r3 + v]
+            if o == 0:
+                continue
+            x, y, z = v % res, (v // res) % res, v // (res * res)
+            row = buf[j] * r3 + v
+            t_o = tsdf[row]
+            no[:] = 0
+            ne[:] = 0
+            _gradient(tsdf, nb, buf, j, x, y, z, res, no)
+            at = first[j * r3 + v]
+            for a in range(3):
+                if not o & (1 << a):
+                    continue
+                row_e = _nb_row(nb, buf, j, x + (a == 0), y + (a == 1), z + (a == 2), res)
+                ratio = (np.float32(0) - t_o) / (tsdf[row_e] - t_o)
+                for b in range(3):
+                    g = np.int64(keys[j, b]) * res + (x, y, z)[b]
+                    vertices[at, b] = np.float32(voxel_size) * (np.float32(g) + (ratio if b == a else np.float32(0)))
+                _gradient(tsdf, nb, buf, j, x + (a == 0), y + (a == 1), z + (a == 2), res, ne)
+                nx = (np.float32(1) - ratio) * no[0] + ratio * ne[0]
+                ny = (np.float32(1) - ratio) * no[1] + ratio * ne[1]
+                nz = (np.float32(1) - ratio) * no[2] + ratio * ne[2]
+                norm = np.float32(np.sqrt(np.float64(nx * nx + ny * ny + nz * nz)) + 1e-5)
+                normals[at, 0], normals[at, 1], normals[at, 2] = nx / norm, ny / norm, nz / norm
+                for b in range(3):
+                    colors[at, b] = ((np.float32(1) - ratio) * np.float32(color[row, b])
+                                     + ratio * np.float32(color[row_e, b])) / np.float32(255)
+                at += 1
+    triangles = np.empty((n_tri, 3), dtype=np.int32)
+    n_tri = 0
+    for j in range(m):
+        for v in range(r3):
+            c = code[j * r3 + v]
+            if c == 0:
+                continue
+            x, y, z = v % res, (v // res) % res, v // (res * res)
+            for t in range(0, 16, 3):
+                if tri_table[c, t] < 0:
+                    break
+                for s in range(3):
+                    e = tri_table[c, t + s]
+                    ox, oy, oz = x + edges[e, 0], y + edges[e, 1], z + edges[e, 2]
+                    dx, dy, dz = np.int64(ox >= res), np.int64(oy >= res), np.int64(oz >= res)
+                    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
+                    i = p * r3 + (ox - dx * res) + res * (oy - dy * res) + res * res * (oz - dz * res)
+                    a = edges[e, 3]
+                    o = owns[i]
+                    triangles[n_tri, s] = first[i] + ((o & 1) if a > 0 else 0) + (((o >> 1) & 1) if a > 1 else 0)
+                n_tri += 1
+    return vertices, triangles, normals, colors

@@ -1,6 +1,7 @@
 """The map's surface as a triangle mesh with per-vertex semantics, coloured for people to look at.
 
-Geometry is Open3D's ``extract_triangle_mesh`` (marching cubes on the TSDF); each vertex then gets the
+Geometry is marching cubes on the TSDF: ``fusion.marching.surface`` on a CPU map (Open3D's mesh, computed
+without holding the GIL), Open3D's ``extract_triangle_mesh`` on another device; each vertex then gets the
 point query of ``fusion.query`` (trilinear over the voxels around it): ``label`` (the most likely class;
 a vertex without class evidence in its cell or a step or two along its normal, see ``vertex_query``, is
 ``UNKNOWN_LABEL`` 255 with confidence 0, drawn grey),
@@ -19,6 +20,8 @@ import numpy as np
 
 from inference.errors import InputError
 from fusion.inputs import UNKNOWN_LABEL, positive
+from fusion.marching import surface
+from fusion.query import kernels
 from fusion.settings import open3d_weight
 
 if TYPE_CHECKING:
@@ -88,12 +91,9 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
         empty = {p: np.zeros(0, dtype=_DTYPES.get(p, np.float32)) for p in PROPERTIES}
         none = np.zeros((0, 3), dtype=np.uint8)
         return SemanticMesh(v, np.zeros((0, 3), dtype=np.int32), none, v.copy(), empty, none)
-    m = smap.grid.extract_triangle_mesh(open3d_weight(threshold))
-    vertices = m.vertex.positions.cpu().numpy().astype(np.float32)
-    triangles = m.triangle.indices.cpu().numpy().astype(np.int32).reshape(-1, 3)
-    normals = m.vertex.normals.cpu().numpy().astype(np.float32) if "normals" in m.vertex else None
-    rgb = np.clip(m.vertex.colors.cpu().numpy(), 0.0, 255.0).round().astype(np.uint8)  # RGB 0..255 (fusion.layout)
-    del m  # Open3D's copy of the surface (a room's 110 MB) is not kept through the query
+    vertices, triangles, normals, colors = _surface(smap, open3d_weight(threshold))
+    rgb = np.clip(colors, 0.0, 255.0).round().astype(np.uint8)  # RGB 0..255 (fusion.layout)
+    del colors
     q = vertex_query(smap, vertices, normals)
     label = np.where(q.observed, q.label, UNKNOWN_LABEL).astype(np.uint8)
     props = {"label": label, "confidence": np.where(q.observed, q.confidence, 0.0).astype(np.float32),
@@ -101,6 +101,17 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
              "friction_std": q.friction_std, "entropy": q.entropy, "segment": q.segment.astype(np.int32)}
     mesh = SemanticMesh(vertices, triangles, rgb, normals, props, rgb)
     return recolor(mesh, color_by, smap.library.colors(), friction_range)
+
+
+def _surface(smap: "SemanticMap", threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """(vertices float32, triangles int32, normals float32 or None, colours float32 RGB 0..255) of the map's
+    surface over weights above Open3D's ``threshold``."""
+    if smap.on_cpu and kernels is not None:
+        return surface(smap, threshold)
+    m = smap.grid.extract_triangle_mesh(threshold)
+    normals = m.vertex.normals.cpu().numpy().astype(np.float32) if "normals" in m.vertex else None
+    return (m.vertex.positions.cpu().numpy().astype(np.float32),
+            m.triangle.indices.cpu().numpy().astype(np.int32).reshape(-1, 3), normals, m.vertex.colors.cpu().numpy())
 
 
 NORMAL_REACH = (1, -1, 2, -2)

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from fusion.query import kernels
+
 if TYPE_CHECKING:
     from fusion.mesh import SemanticMesh
     from inference.library import MaterialLibrary
@@ -50,6 +52,9 @@ LEGEND_WIDTH = 170
 LEGEND_ROW = 22
 LEGEND_PAD = 8
 SWATCH = 14
+PNG_LEVEL = 1
+"""zlib level of the picture's PNG: the room's three panels (1920x520) in 0.05 s and 611 kB, against 0.13 s and
+585 kB at Pillow's default 6 (the export waits on the picture last)."""
 SPACING_SAMPLE = 65536
 """``cluster`` takes the mesh's edge spacing as the median over about this many of its triangles."""
 
@@ -287,8 +292,10 @@ def cluster(vertices: np.ndarray, triangles: np.ndarray,
     """(kept vertex indices, triangles over them) of a mesh reduced to about ``max_vertices`` by vertex
     clustering: the vertices are binned into cubic cells (a surface's vertex count falls with the cell's
     area), each cell keeps its first vertex, with that vertex's colour (no blending across class borders),
-    and triangles whose corners fall in fewer than three cells are dropped. Linear time; the mesh itself
-    if it is small enough."""
+    and triangles whose corners fall in fewer than three cells are dropped. The mesh itself if it is small
+    enough. Cells that fit a table (at most 8 a vertex) are filled in one compiled pass
+    (``fusion.kernels.cluster_cells``: the room's 1.36 M vertices in 0.03 s against numpy's 0.16-0.27 s),
+    others found by a sort."""
     n = len(vertices)
     if n <= max_vertices or not len(triangles):
         return np.arange(n), np.asarray(triangles)
@@ -298,15 +305,11 @@ def cluster(vertices: np.ndarray, triangles: np.ndarray,
     spacing = np.median(np.linalg.norm(vertices[sample[:, 0]] - vertices[sample[:, 1]], axis=1))
     cell = max(float(spacing), 1e-9) * np.sqrt(n / max_vertices)
     dims = np.floor((hi - lo) / cell).astype(np.int64) + 1
+    if kernels is not None and int(np.prod(dims)) <= 8 * n:  # a table over the cells, compiled: no sort
+        return kernels.cluster_cells(vertices, np.asarray(triangles), lo.astype(vertices.dtype), float(cell), dims)
     ijk = np.floor((vertices - lo) / cell).astype(np.int64)
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    if int(np.prod(dims)) <= 8 * n:  # a table over the cells: no sort
-        first = np.full(int(np.prod(dims)), n, dtype=np.int64)
-        np.minimum.at(first, key, np.arange(n))
-        used = first < n
-        first, inverse = first[used], (np.cumsum(used) - 1)[key]
-    else:
-        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     tri = inverse.reshape(-1)[triangles]
     keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
     return first, tri[keep]
@@ -446,6 +449,6 @@ def render_panels(panels: list[Panel], path: str | Path, panel_size: tuple[int, 
         views.close()
     tmp = path.with_name(f".{path.name}.tmp.png")
     path.parent.mkdir(parents=True, exist_ok=True)
-    canvas.save(tmp, format="PNG")
+    canvas.save(tmp, format="PNG", compress_level=PNG_LEVEL)
     os.replace(tmp, path)
     return path
