@@ -767,20 +767,32 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
     r3 = res * res * res
     code = np.zeros(m * r3, dtype=np.uint8)
     owns = np.zeros(m * r3, dtype=np.uint8)  # bit a: the voxel owns a vertex on its edge along axis a
+    rows = np.empty(8, dtype=np.int64)
     n_tri = 0
     for j in range(m):
         for v in range(r3):
             x, y, z = v % res, (v // res) % res, v // (res * res)
+            inner = x < res - 1 and y < res - 1 and z < res - 1  # all 8 corners in this block
             c = 0
-            valid = True
             for k in range(8):
-                row = _nb_row(nb, buf, j, x + (k & 1), y + ((k >> 1) & 1), z + ((k >> 2) & 1), res)
-                if row < 0 or not np.float32(weight[row, 0]) > threshold:
-                    valid = False
-                    break
+                dx, dy, dz = k & 1, (k >> 1) & 1, (k >> 2) & 1
+                if inner:
+                    row = buf[j] * r3 + v + dx + res * dy + res * res * dz
+                else:
+                    row = _nb_row(nb, buf, j, x + dx, y + dy, z + dz, res)
+                    if row < 0:
+                        break
+                rows[k] = row
                 if tsdf[row] < 0:
                     c |= 1 << k
-            if not valid or c == 0 or c == 255:
+            if row < 0 or c == 0 or c == 255:  # no surface here whatever the weights (most cubes)
+                continue
+            valid = True
+            for k in range(8):
+                if not np.float32(weight[rows[k], 0]) > threshold:
+                    valid = False
+                    break
+            if not valid:
                 continue
             code[j * r3 + v] = c
             for t in range(0, 16, 3):
