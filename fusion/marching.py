@@ -86,11 +86,13 @@ def neighbour_table(keys: np.ndarray) -> np.ndarray:
     return table[np.ravel_multi_index(around.reshape(-1, 3).T, dims)].reshape(len(keys), 27)
 
 
-def surface(smap: "SemanticMap", threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def surface(smap: "SemanticMap", threshold: float, blocks: tuple[np.ndarray, np.ndarray] | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(vertices (n, 3) float32 in metres, triangles (t, 3) int32, normals (n, 3) float32, colours (n, 3) float32
     RGB 0..255) of a CPU map's surface over voxels of weight above ``threshold`` (Open3D's threshold,
-    ``fusion.settings.open3d_weight``), as Open3D's ``extract_triangle_mesh`` gives it."""
-    keys, buf = smap.active_blocks()
+    ``fusion.settings.open3d_weight``), as Open3D's ``extract_triangle_mesh`` gives it: of the whole map, or of
+    ``blocks`` (their keys (m, 3) and buffer indices (m,)) as if they were all of it."""
+    keys, buf = smap.active_blocks() if blocks is None else blocks
     order = np.lexsort(keys.T[::-1])
     keys, buf = keys[order].astype(np.int64), buf[order]
     tri_table, edge_mask = cube_table()

@@ -26,6 +26,8 @@ import open3d.core as o3c
 
 from inference.errors import InputError
 from fusion.layout import o3c_dtype
+from fusion.marching import surface
+from fusion.query import kernels
 
 _ODOMETRY = o3d.t.pipelines.odometry
 METHODS = {"hybrid": _ODOMETRY.Method.Hybrid, "point_to_plane": _ODOMETRY.Method.PointToPlane}
@@ -129,13 +131,14 @@ class ModelView:
         img = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth, dtype=np.float32), device=smap.device))
         blocks = smap.grid.compute_unique_block_coordinates(img, o3c.Tensor(K), o3c.Tensor(np.linalg.inv(T_wc)),
                                                             1.0, s.depth_max, s.trunc_voxel_multiplier)
-        mesh = view_mesh(smap, blocks)
-        if mesh.triangle.indices.shape[0] == 0:
+        vertices, triangles, colors = view_mesh(smap, blocks)
+        if not len(triangles):
             raise InputError("tracking needs a map with a surface; the frames so far gave none")
         self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(mesh.vertex.positions.to(o3c.float32), mesh.triangle.indices.to(o3c.uint32))
-        self._colors = mesh.vertex.colors.numpy().astype(np.float32)  # RGB 0..255 (fusion.layout)
-        self._triangles = mesh.triangle.indices.numpy().astype(np.int64)
+        self._scene.add_triangles(o3c.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
+                                  o3c.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)))
+        self._colors = colors.astype(np.float32)  # RGB 0..255 (fusion.layout)
+        self._triangles = triangles.astype(np.int64)
 
     def render(self, smap, K: np.ndarray, T_wc: np.ndarray, depth: np.ndarray, width: int, height: int,
                color: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
@@ -160,15 +163,20 @@ class ModelView:
         return z, np.where(ok[..., None], np.clip(rgb + 0.5, 0, 255), 0).astype(np.uint8)
 
 
-def view_mesh(smap, blocks: o3c.Tensor) -> o3d.t.geometry.TriangleMesh:
-    """Marching-cubes mesh (positions, colours) of the map's voxels in ``blocks`` (block coordinates) seen at
-    least once: a small grid on those blocks holds copies of their TSDF, weight and colour. (Meshing every
-    n-th voxel instead was 4-8x cheaper on the room but tracked 2-8x worse: measured, not kept.)"""
+def view_mesh(smap, blocks: o3c.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices (n, 3) float32, triangles (t, 3), colours (n, 3) float32 RGB 0..255) of marching cubes over the
+    map's voxels in ``blocks`` (block coordinates) seen at least once, those blocks taken as the whole map:
+    compiled over them in place on a CPU map (``fusion.marching.surface``), else by Open3D on a small grid
+    holding copies of their TSDF, weight and colour. (Meshing every n-th voxel instead was 4-8x cheaper on the
+    room but tracked 2-8x worse: measured, not kept.)"""
     s = smap.settings
     keys = blocks.to(o3c.int32)
     src, found = smap.grid.hashmap().find(keys)
     keys = keys[found]
     src = src[found].cpu().numpy().astype(np.int64)
+    if smap.on_cpu and kernels is not None:
+        vertices, triangles, _, colors = surface(smap, s.open3d_weight_threshold, (keys.numpy(), src))
+        return vertices, triangles, colors
     names = ("tsdf", "weight", "color")
     sub = o3d.t.geometry.VoxelBlockGrid(names, tuple(o3c_dtype(n) for n in names), (1, 1, 3), s.voxel_size,
                                         s.block_resolution, max(16, 2 * len(src)), smap.device)
@@ -177,7 +185,8 @@ def view_mesh(smap, blocks: o3c.Tensor) -> o3d.t.geometry.TriangleMesh:
     for name in names:
         a, b = smap.grid.attribute(name).numpy(), sub.attribute(name).numpy()
         b.reshape(len(b), -1)[dst] = a.reshape(len(a), -1)[src]
-    return sub.extract_triangle_mesh(s.open3d_weight_threshold).cpu()
+    m = sub.extract_triangle_mesh(s.open3d_weight_threshold).cpu()
+    return m.vertex.positions.numpy(), m.triangle.indices.numpy(), m.vertex.colors.numpy()
 
 
 def _rgbd(depth: np.ndarray, color: np.ndarray | None, device: o3c.Device) -> o3d.t.geometry.RGBDImage:
