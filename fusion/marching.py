@@ -77,13 +77,20 @@ def cube_table() -> tuple[np.ndarray, np.ndarray]:
 
 def neighbour_table(keys: np.ndarray) -> np.ndarray:
     """(m, 27) int64: the position in ``keys`` (m, 3) of each block's neighbours (``NEIGHBOURS``), -1 where a
-    neighbour is not among them."""
+    neighbour is not among them. Found by sorting the keys packed into one integer, so a map spread over a
+    large box of blocks needs no table over it."""
     lo = keys.min(axis=0) - 1
-    dims = keys.max(axis=0) - lo + 2
-    table = np.full(int(np.prod(dims)), -1, dtype=np.int64)
-    table[np.ravel_multi_index((keys - lo).T, dims)] = np.arange(len(keys))
-    around = keys[:, None, :] - lo + NEIGHBOURS[None]
-    return table[np.ravel_multi_index(around.reshape(-1, 3).T, dims)].reshape(len(keys), 27)
+    span = keys.max(axis=0) - lo + 2
+
+    def packed(k: np.ndarray) -> np.ndarray:
+        return ((k[..., 0] - lo[0]) * span[1] + (k[..., 1] - lo[1])) * span[2] + (k[..., 2] - lo[2])
+
+    code = packed(keys.astype(np.int64))
+    order = np.argsort(code)
+    sorted_code = code[order]
+    around = packed(keys.astype(np.int64)[:, None, :] + NEIGHBOURS[None])
+    at = np.minimum(np.searchsorted(sorted_code, around), len(keys) - 1)
+    return np.where(sorted_code[at] == around, order[at], -1)
 
 
 def surface(smap: "SemanticMap", threshold: float, blocks: tuple[np.ndarray, np.ndarray] | None = None
