@@ -1,4 +1,9 @@
-"""One RGB-D frame into the map: Open3D's native TSDF + colour integration, then the semantic update.
+"""One RGB-D frame into the map: Open3D's TSDF + colour integration, then the semantic update.
+
+Depth and colour go in as Open3D's ``VoxelBlockGrid.integrate`` puts them: Open3D finds and allocates the
+frame's blocks, and on CPU maps ``fusion.kernels.integrate_tsdf`` updates their voxels with Open3D's arithmetic,
+bit for bit (tests/test_kernels.py), in two threads (Open3D's own integrate, on both cores, took 54-80 ms a room
+frame at 640x480 in the pipeline, the compiled one 45-56 ms); ``TOUCHMAP_TSDF=open3d`` selects Open3D's own.
 
 The semantic update projects pixels into the grid instead of projecting every voxel of the frustum: each
 sampled valid pixel's ray is followed to its measured depth, the points within +-``semantic_band`` of it
@@ -42,6 +47,13 @@ except ImportError:  # pragma: no cover - numba is a dependency; without it the 
     kernels = None
 COMPILED = kernels is not None
 """Whether CPU maps use the compiled semantic update (``fusion.kernels``) rather than the numpy reference."""
+TSDF_KERNEL = os.environ.get("TOUCHMAP_TSDF", "compiled")
+"""How a CPU map fuses depth and colour: ``compiled`` (``fusion.kernels.integrate_tsdf``: Open3D's integrate,
+bit for bit, in ``SEMANTIC_THREADS`` threads over the frame's blocks) or ``open3d`` (Open3D's own
+``VoxelBlockGrid.integrate``, what other devices always use; the bench's peer). Set by the environment
+variable ``TOUCHMAP_TSDF``."""
+INVERSE_WEIGHTS = np.float32(1.0) / (np.arange(1 << 16, dtype=np.int64) + 1).astype(np.float32)
+"""1 / (w + 1) in float32 for every uint16 weight w, as Open3D's integrate divides."""
 
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
@@ -104,18 +116,50 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
     intr = o3c.Tensor(cam.K)
     extr = o3c.Tensor(np.linalg.inv(T_wc))
     d_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth)).to(dev))
-    c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.asarray(color, dtype=np.float32)).to(dev))
     blocks = smap.grid.compute_unique_block_coordinates(d_img, intr, extr, 1.0, s.depth_max,
                                                         s.trunc_voxel_multiplier)
     smap.make_room(len(blocks))
-    smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
+    compiled = COMPILED and smap.on_cpu and TSDF_KERNEL == "compiled"
+    if compiled:
+        smap.grid.hashmap().activate(blocks)  # what Open3D's integrate does first
+    else:
+        c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.asarray(color, dtype=np.float32)).to(dev))
+        smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
+    # Looked up now, while Open3D's worker threads are awake: the same find costs ten times more later.
+    buffer, _ = smap.grid.hashmap().find(blocks)
+    frame = FrameBlocks(blocks.cpu().numpy(), buffer.cpu().numpy().astype(np.int64))
+    if compiled:
+        _integrate_compiled(smap, frame, depth, color, cam, T_wc)
     if smap.frames_integrated >= MAX_WEIGHT:  # a frame adds at most 1 to a weight
         weight = smap.grid.attribute("weight").reshape((-1,))  # a view of the grid's memory
         weight[weight > MAX_WEIGHT] = MAX_WEIGHT
     smap.last_block_coords = blocks
-    # Looked up now, while Open3D's worker threads are awake: the same find costs ten times more later.
-    buffer, _ = smap.grid.hashmap().find(blocks)
-    return FrameBlocks(blocks.cpu().numpy(), buffer.cpu().numpy().astype(np.int64))
+    return frame
+
+
+def _integrate_compiled(smap: "SemanticMap", frame: FrameBlocks, depth: np.ndarray, color: np.ndarray,
+                        cam: Camera, T_wc: np.ndarray) -> None:
+    """Open3D's integrate of the frame by ``fusion.kernels.integrate_tsdf``, its blocks split evenly over
+    ``SEMANTIC_THREADS`` threads (each voxel is written by one of them: the grid is the same for any
+    number)."""
+    s = smap.settings
+    args = (smap.attribute_view("tsdf").reshape(-1), smap.attribute_view("weight"), smap.attribute_view("color"),
+            frame.coords.astype(np.int64), frame.buffer)
+    tail = (s.block_resolution, np.linalg.inv(T_wc)[:3].astype(np.float32), cam.K.astype(np.float32),
+            np.float32(s.voxel_size), np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(color), np.float32(1.0),
+            np.float32(s.depth_max), np.float32(s.voxel_size) * np.float32(s.trunc_voxel_multiplier),
+            INVERSE_WEIGHTS, *_colour_pixels(tuple(cam.K.ravel()), cam.width, cam.height))
+
+    def update(lo: int, hi: int) -> None:
+        kernels.integrate_tsdf(*args, lo, hi, *tail)
+
+    in_parallel(update, np.linspace(0, len(frame.buffer), SEMANTIC_THREADS + 1).astype(np.int64))
+
+
+@functools.lru_cache(maxsize=8)
+def _colour_pixels(K: tuple[float, ...], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """``fusion.kernels.colour_pixels`` of a camera, cached (a sequence has one)."""
+    return kernels.colour_pixels(np.array(K).reshape(3, 3), width, height)
 
 
 FLOAT32_EXACT = 2.0 ** 22

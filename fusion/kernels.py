@@ -869,3 +869,78 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
                     triangles[n_tri, s] = first[i] + ((o & 1) if a > 0 else 0) + (((o >> 1) & 1) if a > 1 else 0)
                 n_tri += 1
     return vertices, triangles, normals, colors
+
+
+# -- depth and colour into the grid (``fusion.integrate.integrate_geometry``) -------------------------------
+
+@njit(cache=True, nogil=True)
+def integrate_tsdf(tsdf, weight, color, keys, buf, lo, hi, res, extrinsic, intrinsic, voxel_size, depth,
+                   image, depth_scale, depth_max, sdf_trunc, inverse, colour_column,
+                   colour_row):  # pragma: no cover - compiled
+    """Open3D's ``VoxelBlockGrid.integrate`` (CPU) of one frame over the blocks ``lo:hi`` of ``buf`` (buffer
+    indices, block coordinates ``keys``), in float32 as Open3D computes it: voxel (x, y, z) (integers) at
+    voxel_size (x, y, z) goes into the camera by ``extrinsic`` (3x4, world to camera) and onto pixel
+    (u, v) = (fx x / z + cx, fy y / z + cy) (through 1 / z), truncated to integers where 0 <= u <= W - 1 and
+    0 <= v <= H - 1; with d = depth / depth_scale there, a voxel with 0 < d <= depth_max, z > 0 and
+    sdf = d - z >= -sdf_trunc takes tsdf <- (w tsdf + min(sdf, sdf_trunc) / sdf_trunc) / (w + 1) and the
+    pixel's colour (``image`` RGB 0..255 as float32, x 255, read at the pixel it projects back to) the same
+    way, into the stored dtype (uint16: truncated), and w <- w + 1. ``inverse`` holds 1 / (w + 1) for every
+    weight and ``colour_column`` / ``colour_row`` the colour pixel of each depth column and row (-1: outside;
+    ``colour_pixels``), as Open3D computes them per voxel."""
+    r3 = res * res * res
+    h, w = depth.shape
+    e = extrinsic
+    fx, fy, cx, cy = intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]
+    one, multiplier = np.float32(1.0), np.float32(255.0)
+    top, right = np.float32(h - 1), np.float32(w - 1)
+    for j in range(lo, hi):
+        base = buf[j] * r3
+        for vz in range(res):
+            z = np.float32(keys[j, 2] * res + vz) * voxel_size
+            for vy in range(res):
+                y = np.float32(keys[j, 1] * res + vy) * voxel_size
+                for vx in range(res):
+                    x = np.float32(keys[j, 0] * res + vx) * voxel_size
+                    zc = x * e[2, 0] + y * e[2, 1] + z * e[2, 2] + e[2, 3]
+                    if not zc > 0:  # Open3D rejects it after the look-up (z <= 0): the same voxels
+                        continue
+                    xc = x * e[0, 0] + y * e[0, 1] + z * e[0, 2] + e[0, 3]
+                    yc = x * e[1, 0] + y * e[1, 1] + z * e[1, 2] + e[1, 3]
+                    inv_z = one / zc
+                    u = fx * xc * inv_z + cx
+                    r = fy * yc * inv_z + cy
+                    if not (r >= 0 and u >= 0 and r <= top and u <= right):
+                        continue
+                    ui, ri = np.int64(u), np.int64(r)
+                    d = depth[ri, ui] / depth_scale
+                    sdf = d - zc
+                    if d <= 0 or d > depth_max or sdf < -sdf_trunc:
+                        continue
+                    if not sdf < sdf_trunc:
+                        sdf = sdf_trunc
+                    sdf /= sdf_trunc
+                    row = base + vx + res * (vy + res * vz)
+                    inv_wsum = inverse[weight[row, 0]]
+                    wt = np.float32(weight[row, 0])
+                    tsdf[row] = (wt * tsdf[row] + sdf) * inv_wsum
+                    cu, cr = colour_column[ui], colour_row[ri]
+                    if cu >= 0 and cr >= 0:
+                        for c in range(3):
+                            color[row, c] = np.uint16((wt * np.float32(color[row, c])
+                                                       + np.float32(image[cr, cu, c]) * multiplier) * inv_wsum)
+                    weight[row, 0] = np.uint16(wt + one)
+
+
+def colour_pixels(intrinsic: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """(column (width,), row (height,)) int64: the colour pixel Open3D's integrate reads for a voxel seen at
+    depth pixel (u, r): the pixel unprojected at depth 1 and projected back (float32, through 1 / 1), rounded,
+    -1 where it falls outside the image (with the depth image's size)."""
+    f = intrinsic.astype(np.float32)
+    one = np.float32(1.0)
+    out = []
+    for n, fc, c in ((width, f[0, 0], f[0, 2]), (height, f[1, 1], f[1, 2])):
+        p = np.arange(n, dtype=np.float32)
+        back = fc * ((p - c) * one / fc) * one + c
+        inside = (back >= 0) & (back <= np.float32(n - 1))
+        out.append(np.where(inside, np.floor(back + np.float32(0.5)).astype(np.int64), -1))
+    return out[0], out[1]

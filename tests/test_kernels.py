@@ -75,6 +75,29 @@ def test_the_compiled_update_does_not_depend_on_how_many_threads_share_a_frame(m
         np.testing.assert_array_equal(maps[0][name], maps[1][name])
 
 
+# -- depth and colour (fusion.kernels.integrate_tsdf against Open3D's own integrate) --------------------------
+
+@pytest.mark.parametrize("settings", [{}, {"block_resolution": 5, "depth_max": 0.9, "sdf_trunc": 0.03}])
+def test_compiled_integrate_is_open3ds_bit_for_bit(monkeypatch, settings):
+    """Random frames (holes, depths beyond depth_max with the second settings, random colours, jittered
+    poses) into one map by Open3D's integrate and into another by the compiled kernel: the same blocks and
+    every voxel's TSDF, weight and colour identical, with one thread or three."""
+    def grid(kernel: str, threads: int) -> dict:
+        monkeypatch.setattr(integrate, "TSDF_KERNEL", kernel)
+        monkeypatch.setattr(integrate, "SEMANTIC_THREADS", threads)
+        m = SemanticMap(LIB, voxel_size=0.01, **settings)
+        for depth, color, _, _, _, T in random_frames(7):
+            m.integrate(depth, color, None, K, T)
+        return voxel_table(m)
+
+    ref = grid("open3d", 1)
+    assert (ref["weight"] > 0).sum() > 20000 and ref["weight"].max() >= 5
+    for threads in (1, 3):
+        fast = grid("compiled", threads)
+        for name in ("voxels", "tsdf", "weight", "color"):
+            np.testing.assert_array_equal(fast[name], ref[name], err_msg=name)
+
+
 # -- the point query (fusion.kernels.point_beliefs against fusion.query's numpy reference) -----------------
 
 @pytest.fixture(scope="module")
