@@ -2,7 +2,8 @@
 
 One run, side by side: each frame of the ``cone`` scene (640x480, sensor noise, k = 12: the first 12 library
 classes, which cover the scene's materials) goes into a plain Open3D VoxelBlockGrid (tsdf, weight, colour;
-Open3D's native integrate) and into a ``SemanticMap`` (the same native integrate plus the semantic update),
+Open3D's native integrate) and into a ``SemanticMap`` (the same TSDF and colour, computed by the compiled
+``fusion.kernels.integrate_tsdf`` on a CPU map, plus the semantic update),
 alternately, so both see the same machine load. Reported per frame: medians over the frames after the first
 (which pays for growing the grids); the ratio is the median of per-frame ratios. The label accuracy of the
 same configuration is reported beside it, since the pixel stride trades one for the other.

@@ -1,7 +1,7 @@
 """`process` end to end at room scale, as a user runs it: the room scene at 640x480, 1 cm, one `app.py
-process` command per segmenter (``none``: Open3D's integrate alone, the peer; ``labels``; ``onnx``, the
-bundled models), each a fresh process (start-up, numba's cached kernels and export included), all in one
-run; fusion ratios against ``none`` of the same run; peak memory of each command (its own ``VmHWM``, see
+process` command per segmenter (``none``: depth and colour alone; ``labels``; ``onnx``, the bundled models), each a fresh process (start-up, numba's cached kernels and export included), all in one
+run, and ``none`` once more with Open3D's own integrate (``TOUCHMAP_TSDF=open3d``), the peer: fusion ratios
+against it; peak memory of each command (its own ``VmHWM``, see
 ``bench.peak``). And tracking accuracy without poses."""
 from __future__ import annotations
 
@@ -24,14 +24,16 @@ on a quiet 2-core machine."""
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _command(seq_dir: Path, out: Path, segmenter: str) -> tuple[dict, float, float]:
-    """(summary, wall seconds, peak RSS in MiB) of one ``app.py process`` in a fresh Python; the peak is the
-    command's own (``bench.peak``), not counting this process's memory."""
-    peak = out.parent / f"peak_{segmenter}.txt"
+def _command(seq_dir: Path, out: Path, segmenter: str, tsdf: str = "compiled") -> tuple[dict, float, float]:
+    """(summary, wall seconds, peak RSS in MiB) of one ``app.py process`` in a fresh Python, depth and colour
+    fused by ``tsdf`` (``TOUCHMAP_TSDF``: ``open3d`` is Open3D's own integrate); the peak is the command's own
+    (``bench.peak``), not counting this process's memory."""
+    peak = out.parent / f"peak_{out.name}.txt"
     cmd = [sys.executable, "-m", "bench.peak", str(peak), str(ROOT / "app.py"), "process", str(seq_dir),
            "--out", str(out), "--segmenter", segmenter, "--checkpoint-every", "0"]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                          env={**os.environ, "TOUCHMAP_TSDF": tsdf})
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"process --segmenter {segmenter} failed: {proc.stderr.decode(errors='replace')[-500:]}")
@@ -42,20 +44,26 @@ def _room_rows(tmp: Path) -> list[dict]:
     write_sequence(make_scene("room", noise=True, frames=ROOM_FRAMES), tmp / "room")
     runs = {}
     loads = []
-    for seg in ("none", "labels", "onnx"):
+    for seg, tsdf in (("none", "open3d"), ("none", "compiled"), ("labels", "compiled"), ("onnx", "compiled")):
         loads.append(os.getloadavg()[0])
-        runs[seg] = _command(tmp / "room", tmp / f"out_{seg}", seg)
+        key = "peer" if tsdf == "open3d" else seg
+        runs[key] = _command(tmp / "room", tmp / f"out_{key}", seg, tsdf)
     load = f"load average {', '.join(f'{x:.1f}' for x in loads)} before each command, {os.cpu_count()} CPUs"
     per = {seg: 1e3 * s["timings_s"]["fusion"] / s["frames"]["used"] for seg, (s, _, _) in runs.items()}
-    n = runs["none"][0]["frames"]["used"]
-    rows = [{"name": "room: fusion per frame, --segmenter none (Open3D's integrate)", "value": per["none"],
-             "unit": "ms", "note": f"{n} frames 640x480, 1 cm, the room scene's walk at every 2nd frame; {load}"}]
+    n = runs["peer"][0]["frames"]["used"]
+    rows = [{"name": "room: fusion per frame, --segmenter none, Open3D's own integrate (the peer)",
+             "value": per["peer"], "unit": "ms",
+             "note": f"{n} frames 640x480, 1 cm, the room scene's walk at every 2nd frame, TOUCHMAP_TSDF=open3d; "
+                     f"{load}"},
+            {"name": "room: fusion per frame, --segmenter none (the compiled integrate)", "value": per["none"],
+             "unit": "ms", "note": f"{per['none'] / per['peer']:.2f}x Open3D's own integrate"}]
     for seg, target in (("labels", 1.25), ("onnx", 1.5)):
-        ratio = per[seg] / per["none"]
+        ratio = per[seg] / per["peer"]
         rows.append({"name": f"room: fusion per frame, {seg}", "value": per[seg], "unit": "ms",
-                     "note": f"{ratio:.2f}x none (target <= {target}x)"})
-        rows.append({"name": f"room: fusion {seg} / none", "value": ratio, "unit": "x", "target": f"<= {target}",
-                     "ok": ratio <= target, "note": "the same run"})
+                     "note": f"{ratio:.2f}x Open3D's own integrate (target <= {target}x), "
+                             f"{per[seg] / per['none']:.2f}x none with the compiled integrate"})
+        rows.append({"name": f"room: fusion {seg} / Open3D's integrate", "value": ratio, "unit": "x",
+                     "target": f"<= {target}", "ok": ratio <= target, "note": "the same run"})
     s, wall, _ = runs["onnx"]
     rows.append({"name": "room: segmentation per frame (bundled models)", "value":
                  1e3 * s["timings_s"]["segmentation"] / s["frames"]["used"], "unit": "ms",

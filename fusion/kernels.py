@@ -893,22 +893,30 @@ def integrate_tsdf(tsdf, weight, color, keys, buf, lo, hi, res, extrinsic, intri
     fx, fy, cx, cy = intrinsic[0, 0], intrinsic[1, 1], intrinsic[0, 2], intrinsic[1, 2]
     one, multiplier = np.float32(1.0), np.float32(255.0)
     top, right = np.float32(h - 1), np.float32(w - 1)
+    zs = np.empty(res, dtype=np.float32)
+    us = np.empty(res, dtype=np.float32)
+    rs = np.empty(res, dtype=np.float32)
     for j in range(lo, hi):
         base = buf[j] * r3
         for vz in range(res):
             z = np.float32(keys[j, 2] * res + vz) * voxel_size
             for vy in range(res):
                 y = np.float32(keys[j, 1] * res + vy) * voxel_size
-                for vx in range(res):
+                for vx in range(res):  # a row's projections apart from its updates: LLVM vectorises them
                     x = np.float32(keys[j, 0] * res + vx) * voxel_size
                     zc = x * e[2, 0] + y * e[2, 1] + z * e[2, 2] + e[2, 3]
-                    if not zc > 0:  # Open3D rejects it after the look-up (z <= 0): the same voxels
-                        continue
                     xc = x * e[0, 0] + y * e[0, 1] + z * e[0, 2] + e[0, 3]
                     yc = x * e[1, 0] + y * e[1, 1] + z * e[1, 2] + e[1, 3]
                     inv_z = one / zc
-                    u = fx * xc * inv_z + cx
-                    r = fy * yc * inv_z + cy
+                    zs[vx] = zc
+                    us[vx] = fx * xc * inv_z + cx
+                    rs[vx] = fy * yc * inv_z + cy
+                for vx in range(res):
+                    zc = zs[vx]
+                    u = us[vx]
+                    r = rs[vx]
+                    if not zc > 0:  # Open3D rejects it after the look-up (z <= 0): the same voxels
+                        continue
                     if not (r >= 0 and u >= 0 and r <= top and u <= right):
                         continue
                     ui, ri = np.int64(u), np.int64(r)
@@ -929,7 +937,6 @@ def integrate_tsdf(tsdf, weight, color, keys, buf, lo, hi, res, extrinsic, intri
                             color[row, c] = np.uint16((wt * np.float32(color[row, c])
                                                        + np.float32(image[cr, cu, c]) * multiplier) * inv_wsum)
                     weight[row, 0] = np.uint16(wt + one)
-
 
 def colour_pixels(intrinsic: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """(column (width,), row (height,)) int64: the colour pixel Open3D's integrate reads for a voxel seen at
