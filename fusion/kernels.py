@@ -750,6 +750,16 @@ def _gradient(tsdf, nb, buf, j, x, y, z, res, n):  # pragma: no cover - compiled
             n[a] = tsdf[p] - tsdf[q]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _edge_owner(nb, j, x, y, z, edges, e, res):  # pragma: no cover - compiled
+    """The index (block position x res^3 + local voxel) of the voxel that owns edge ``e`` of the cube at local
+    voxel (x, y, z) of block ``j``: the cube's corner it starts from, in this block or a forward neighbour."""
+    ox, oy, oz = x + edges[e, 0], y + edges[e, 1], z + edges[e, 2]
+    dx, dy, dz = np.int64(ox >= res), np.int64(oy >= res), np.int64(oz >= res)
+    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
+    return p * res * res * res + (ox - dx * res) + res * (oy - dy * res) + res * res * (oz - dz * res)
+
+
 @njit(cache=True, nogil=True)
 def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_size, edges, tri_table,
                    edge_mask):  # pragma: no cover - compiled
@@ -801,11 +811,7 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
                 n_tri += 1
             for e in range(12):
                 if edge_mask[c] & (1 << e):
-                    ox, oy, oz = x + edges[e, 0], y + edges[e, 1], z + edges[e, 2]
-                    dx, dy, dz = np.int64(ox >= res), np.int64(oy >= res), np.int64(oz >= res)
-                    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
-                    owns[p * r3 + (ox - dx * res) + res * (oy - dy * res) + res * res * (oz - dz * res)] |= \
-                        1 << edges[e, 3]
+                    owns[_edge_owner(nb, j, x, y, z, edges, e, res)] |= 1 << edges[e, 3]
     first = np.empty(m * r3, dtype=np.int32)
     n_vert = 0
     for i in range(m * r3):
@@ -860,10 +866,7 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
                     break
                 for s in range(3):
                     e = tri_table[c, t + s]
-                    ox, oy, oz = x + edges[e, 0], y + edges[e, 1], z + edges[e, 2]
-                    dx, dy, dz = np.int64(ox >= res), np.int64(oy >= res), np.int64(oz >= res)
-                    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
-                    i = p * r3 + (ox - dx * res) + res * (oy - dy * res) + res * res * (oz - dz * res)
+                    i = _edge_owner(nb, j, x, y, z, edges, e, res)
                     a = edges[e, 3]
                     o = owns[i]
                     triangles[n_tri, s] = first[i] + ((o & 1) if a > 0 else 0) + (((o >> 1) & 1) if a > 1 else 0)
