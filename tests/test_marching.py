@@ -4,6 +4,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+import pytest
 
 from fusion import SemanticMap
 from fusion.marching import EDGES, cube_table, surface
@@ -13,11 +14,11 @@ from scenes import make_scene
 
 
 @lru_cache(maxsize=None)
-def noisy_map() -> SemanticMap:
+def noisy_map(block_resolution: int = 8) -> SemanticMap:
     """The cone scene with depth noise at 1 cm: many blocks, their borders crossed by the surface, and blocks
     at the map's edge whose neighbours are missing."""
     seq = make_scene("cone", noise=True, frames=8, width=160, height=120, seed=3)
-    smap = SemanticMap(default_library(), voxel_size=0.01)
+    smap = SemanticMap(default_library(), voxel_size=0.01, block_resolution=block_resolution)
     for f in seq.frames:
         smap.integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
     return smap
@@ -35,10 +36,12 @@ def _ordered(vertices: np.ndarray, normals: np.ndarray, triangles: np.ndarray) -
     return order, tri[np.lexsort(tri.T[::-1])]
 
 
-def test_the_compiled_surface_is_open3ds_vertex_for_vertex():
-    """At the map's threshold and at a higher one: the same vertices, normals and colours as Open3D's
-    extract_triangle_mesh of the same grid, bit for bit, and the same triangles with the same winding."""
-    smap = noisy_map()
+@pytest.mark.parametrize("block_resolution", [8, 5])
+def test_the_compiled_surface_is_open3ds_vertex_for_vertex(block_resolution):
+    """At the map's threshold and at a higher one, with Open3D's usual blocks and with 5-voxel ones: the same
+    vertices, normals and colours as Open3D's extract_triangle_mesh of the same grid, bit for bit, and the same
+    triangles with the same winding."""
+    smap = noisy_map(block_resolution)
     for minimum in (smap.settings.weight_threshold, 3.0):
         threshold = open3d_weight(minimum)
         vertices, triangles, normals, colors = surface(smap, threshold)
