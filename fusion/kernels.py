@@ -26,6 +26,11 @@ pass over the frame's voxels: the threads share the memory the update waits on).
 the reference's do; the cap's row sum is sequential here and BLAS's there, so results agree to float32
 rounding (tests compare them on random frames). Compiled once and cached on disk (``cache=True``); ``nogil``
 lets the pipeline's reader and segmenter threads run meanwhile.
+
+The sections after it compile other hot paths, each against its reference: the point query, the segments,
+saving a map, label accuracy, the picture's clustering (numpy references in their modules), and two of
+Open3D's own steps, reproduced with Open3D's float32 arithmetic and compared with Open3D bit for bit: marching
+cubes (``marching_cubes``, for ``fusion.marching``) and the TSDF and colour integration (``integrate_tsdf``).
 """
 from __future__ import annotations
 
