@@ -1,8 +1,8 @@
 """`process` end to end at room scale, as a user runs it: the room scene at 640x480, 1 cm, one `app.py
-process` command per segmenter (``none``: depth and colour alone; ``labels``; ``onnx``, the bundled models), each a fresh process (start-up, numba's cached kernels and export included), all in one
-run, and ``none`` once more with Open3D's own integrate (``TOUCHMAP_TSDF=open3d``), the peer: fusion ratios
-against it; peak memory of each command (its own ``VmHWM``, see
-``bench.peak``). And tracking accuracy without poses."""
+process` command per segmenter (``none``: depth and colour alone; ``labels``; ``onnx``, the bundled models),
+each a fresh process (start-up, numba's cached kernels and export included), all in one run, and ``none`` once
+more with Open3D's own integrate (``TOUCHMAP_TSDF=open3d``), the peer: fusion ratios against it; peak memory
+of each command (its own ``VmHWM``, see ``bench.peak``). And tracking accuracy without poses."""
 from __future__ import annotations
 
 import json

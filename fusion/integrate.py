@@ -143,12 +143,12 @@ def _integrate_compiled(smap: "SemanticMap", frame: FrameBlocks, depth: np.ndarr
     ``SEMANTIC_THREADS`` threads (each voxel is written by one of them: the grid is the same for any
     number)."""
     s = smap.settings
-    order = np.lexsort(frame.coords.T[::-1])  # by coordinate, x slowest: a room frame 41 against 46 ms on one thread
+    order = np.lexsort(frame.coords.T[::-1])  # by coordinate, x slowest: a room frame 41 against 46 ms, one thread
     args = (smap.attribute_view("tsdf").reshape(-1), smap.attribute_view("weight"), smap.attribute_view("color"),
             frame.coords[order].astype(np.int64), frame.buffer[order])
     tail = (s.block_resolution, np.linalg.inv(T_wc)[:3].astype(np.float32), cam.K.astype(np.float32),
-            np.float32(s.voxel_size), np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(color), np.float32(1.0),
-            np.float32(s.depth_max), np.float32(s.voxel_size) * np.float32(s.trunc_voxel_multiplier),
+            np.float32(s.voxel_size), np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(color),
+            np.float32(1.0), np.float32(s.depth_max), np.float32(s.voxel_size) * np.float32(s.trunc_voxel_multiplier),
             INVERSE_WEIGHTS, *_colour_pixels(tuple(cam.K.ravel()), cam.width, cam.height))
 
     def update(lo: int, hi: int) -> None:
