@@ -617,6 +617,65 @@ def voxel_rows(voxels, table, low, dims, res):  # pragma: no cover - compiled
     return out
 
 
+OVERLAP_CELLS = 1 << 22
+"""``instance_overlaps`` counts in dense tables while they have at most this many cells (else it declines)."""
+
+
+@njit(cache=True, nogil=True)
+def instance_overlaps(instance, segment):  # pragma: no cover - compiled
+    """What ``fusion.segments.Segments.associate`` counts of a frame's voxels (instances (n,) > 0, root
+    segments (n,) >= 0), as its ``np.unique`` calls give it, by counting in dense tables: (done, instance ids
+    (sorted) and their voxel counts, the (instance, segment) pairs of the voxels with a segment sorted by
+    instance then segment, their counts, the segments in view (sorted) and their counts). ``done`` is False,
+    and the rest empty, where a table would exceed ``OVERLAP_CELLS``."""
+    n = instance.shape[0]
+    top_i = np.int64(0)
+    top_s = np.int64(0)
+    for v in range(n):
+        top_i = max(top_i, instance[v])
+        top_s = max(top_s, segment[v])
+    empty = np.zeros(0, dtype=np.int64)
+    if n == 0 or top_s + 1 > OVERLAP_CELLS or top_i + 1 > OVERLAP_CELLS:
+        return n == 0, empty, empty, empty, empty, empty, empty, empty
+    per_instance = np.zeros(top_i + 1, dtype=np.int64)
+    per_segment = np.zeros(top_s + 1, dtype=np.int64)
+    for v in range(n):
+        per_instance[instance[v]] += 1
+        if segment[v] > 0:
+            per_segment[segment[v]] += 1
+    local = np.full(top_s + 1, -1, dtype=np.int64)
+    in_view = 0
+    for s in range(1, top_s + 1):
+        if per_segment[s]:
+            local[s] = in_view
+            in_view += 1
+    if (top_i + 1) * max(in_view, 1) > OVERLAP_CELLS:
+        return False, empty, empty, empty, empty, empty, empty, empty
+    table = np.zeros((top_i + 1) * max(in_view, 1), dtype=np.int64)
+    for v in range(n):
+        if segment[v] > 0:
+            table[instance[v] * in_view + local[segment[v]]] += 1
+    view_seg = np.empty(in_view, dtype=np.int64)
+    view_count = np.empty(in_view, dtype=np.int64)
+    for s in range(1, top_s + 1):
+        if local[s] >= 0:
+            view_seg[local[s]] = s
+            view_count[local[s]] = per_segment[s]
+    ids = np.flatnonzero(per_instance)
+    pairs = np.count_nonzero(table)
+    pair_inst = np.empty(pairs, dtype=np.int64)
+    pair_seg = np.empty(pairs, dtype=np.int64)
+    overlap = np.empty(pairs, dtype=np.int64)
+    at = 0
+    for i in range(top_i + 1):
+        for l in range(in_view):
+            c = table[i * in_view + l]
+            if c:
+                pair_inst[at], pair_seg[at], overlap[at] = i, view_seg[l], c
+                at += 1
+    return True, ids, per_instance[ids], pair_inst, pair_seg, overlap, view_seg, view_count
+
+
 # -- saving a map (``fusion.store``): the used rows of an attribute, read in place ---------------------------
 
 @njit(cache=True, nogil=True)

@@ -31,6 +31,11 @@ import numpy as np
 from inference.dirichlet import class_probabilities
 from inference.touch import DISAGREE, TouchModel, agreement, segment_posterior, surface_log_evidence
 
+try:
+    from fusion import kernels
+except ImportError:  # pragma: no cover - numba is a dependency; without it numpy counts
+    kernels = None
+
 if TYPE_CHECKING:
     from fusion.grid import SemanticMap
 
@@ -144,11 +149,7 @@ class Segments:
         it, looks are not compared."""
         out: dict[int, int] = {}
         seen_as: dict[int, np.ndarray] = {}  # per segment of a vote: the classes vision sees at its voxels in view
-        ids, total = np.unique(instance, return_counts=True)
-        labelled = segment > 0
-        key, overlap = np.unique(instance[labelled] << 32 | segment[labelled], return_counts=True)
-        pairs = np.stack([key >> 32, key & 0xFFFFFFFF])
-        in_view = dict(zip(*(x.tolist() for x in np.unique(segment[labelled], return_counts=True))))
+        ids, total, pairs, overlap, in_view = _overlaps(instance, segment)
         for m, n in zip(ids.tolist(), total.tolist()):
             sel = pairs[0] == m
             segs, counts = pairs[1][sel], overlap[sel]
@@ -334,6 +335,26 @@ def fuse_majority(smap: "SemanticMap", vrow: np.ndarray, vinst: np.ndarray, comp
     ids, conf = fuse_label(current[ok], stored[ok, 1], new[ok])
     smap.write_attribute("segment", vrow[ok], np.stack([ids, conf], axis=1).astype(np.float32))
     return int(ok.sum())
+
+
+def _overlaps(instance: np.ndarray, segment: np.ndarray, compiled: bool = True
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[int, int]]:
+    """(instance ids (sorted), their voxel counts, (2, P) the (instance, segment) pairs of the voxels with a
+    segment, sorted, their counts, segment -> voxels in view) of a frame's voxels (instances (n,) > 0, root
+    segments (n,), 0 = none): counted in one compiled pass (``fusion.kernels.instance_overlaps``, three sorts
+    in numpy) where its tables fit, else by ``np.unique``."""
+    instance = np.asarray(instance, dtype=np.int64)
+    segment = np.asarray(segment, dtype=np.int64)
+    if compiled and kernels is not None:
+        done, ids, total, pi, ps, overlap, seg, count = kernels.instance_overlaps(instance, segment)
+        if done:
+            return ids, total, np.stack([pi, ps]), overlap, dict(zip(seg.tolist(), count.tolist()))
+    ids, total = np.unique(instance, return_counts=True)
+    labelled = segment > 0
+    key, overlap = np.unique(instance[labelled] << 32 | segment[labelled], return_counts=True)
+    pairs = np.stack([key >> 32, key & 0xFFFFFFFF])
+    in_view = dict(zip(*(x.tolist() for x in np.unique(segment[labelled], return_counts=True))))
+    return ids, total, pairs, overlap, in_view
 
 
 def _lookup(mapping: dict[int, int], vinst: np.ndarray) -> np.ndarray:

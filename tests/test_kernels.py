@@ -225,3 +225,24 @@ def test_compiled_map_tallies_equal_the_numpy_ones(cone_map):
     assert len(fast["segments"]) == len(ref["segments"]) >= 3
     for a, b in zip(fast["segments"], ref["segments"]):
         assert a == dict(b, confidence=a["confidence"]) and abs(a["confidence"] - b["confidence"]) <= 1e-4
+
+
+# -- the segments' overlaps (fusion.kernels.instance_overlaps against np.unique) ------------------------------
+
+@pytest.mark.parametrize("seed, top_segment", [(0, 40), (1, 3), (2, 5000), (3, 1 << 23)])
+def test_compiled_overlaps_are_numpys_counts(seed, top_segment):
+    """A frame's voxels (instances 1..60, segments 0..top, a third without one): instance counts, the
+    (instance, segment) pairs and their counts in numpy's sorted order, and the segments in view, the same as
+    np.unique's; segment ids beyond the dense tables (2^23) fall back to numpy with the same answer."""
+    from fusion.segments import _overlaps
+
+    rng = np.random.default_rng(seed)
+    n = 20000
+    instance = rng.integers(1, 61, n)
+    segment = np.where(rng.random(n) < 0.33, 0, rng.integers(1, top_segment + 1, n))
+    fast = _overlaps(instance, segment)
+    ref = _overlaps(instance, segment, compiled=False)
+    assert len(ref[2][0]) > 50
+    for a, b in zip(fast[:4], ref[:4]):
+        np.testing.assert_array_equal(a, b)
+    assert fast[4] == ref[4]
