@@ -47,7 +47,8 @@ except ImportError:  # pragma: no cover - numba is a dependency; without it the 
     kernels = None
 COMPILED = kernels is not None
 """Whether CPU maps use the compiled semantic update (``fusion.kernels``) rather than the numpy reference."""
-TSDF_KERNEL = os.environ.get("TOUCHMAP_TSDF", "compiled")
+TSDF_KERNELS = ("compiled", "open3d")
+TSDF_KERNEL = os.environ.get("TOUCHMAP_TSDF", TSDF_KERNELS[0])
 """How a CPU map fuses depth and colour: ``compiled`` (``fusion.kernels.integrate_tsdf``: Open3D's integrate,
 bit for bit, in ``SEMANTIC_THREADS`` threads over the frame's blocks) or ``open3d`` (Open3D's own
 ``VoxelBlockGrid.integrate``, what other devices always use; the bench's peer). Set by the environment
@@ -119,6 +120,8 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
     blocks = smap.grid.compute_unique_block_coordinates(d_img, intr, extr, 1.0, s.depth_max,
                                                         s.trunc_voxel_multiplier)
     smap.make_room(len(blocks))
+    if TSDF_KERNEL not in TSDF_KERNELS:
+        raise InputError(f"TOUCHMAP_TSDF must be {' or '.join(TSDF_KERNELS)}, got {TSDF_KERNEL!r}")
     compiled = COMPILED and smap.on_cpu and TSDF_KERNEL == "compiled"
     if compiled:
         smap.grid.hashmap().activate(blocks)  # what Open3D's integrate does first

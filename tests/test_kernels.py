@@ -98,6 +98,15 @@ def test_compiled_integrate_is_open3ds_bit_for_bit(monkeypatch, settings):
             np.testing.assert_array_equal(fast[name], ref[name], err_msg=name)
 
 
+def test_an_unknown_tsdf_kernel_is_a_user_error_naming_the_variable(monkeypatch):
+    from inference.errors import InputError
+
+    monkeypatch.setattr(integrate, "TSDF_KERNEL", "fast")
+    depth, color, _, _, _, T = next(random_frames(8, 1))
+    with pytest.raises(InputError, match="TOUCHMAP_TSDF must be compiled or open3d, got 'fast'"):
+        SemanticMap(LIB, voxel_size=0.01).integrate(depth, color, None, K, T)
+
+
 # -- the point query (fusion.kernels.point_beliefs against fusion.query's numpy reference) -----------------
 
 @pytest.fixture(scope="module")
