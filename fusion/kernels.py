@@ -790,17 +790,31 @@ def cluster_cells(vertices, triangles, lo, cell, dims):  # pragma: no cover - co
 # -- the surface (``fusion.marching``): marching cubes over the map's blocks --------------------------------
 
 @njit(cache=True, nogil=True, inline="always")
-def _nb_row(nb, buf, j, x, y, z, res):  # pragma: no cover - compiled
-    """The grid row of local voxel (x, y, z) of block ``j`` (each in -1..res, one step into the neighbour
-    blocks), or -1 where that block is not allocated; ``nb`` (m, 27) the list positions of each block's
-    neighbours, (dx + 1) + 3 (dy + 1) + 9 (dz + 1)."""
+def _voxel_xyz(v, res):  # pragma: no cover - compiled
+    """Local voxel ``v`` of a block as (x, y, z), x fastest (Open3D's order)."""
+    return v % res, (v // res) % res, v // (res * res)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _neighbour(nb, j, x, y, z, res):  # pragma: no cover - compiled
+    """(the list position of the block holding local voxel (x, y, z) of block ``j``, each coordinate in
+    -1..res, one step into the neighbour blocks, -1 where it is not allocated; the voxel's index within that
+    block); ``nb`` (m, 27) the list positions of each block's neighbours, (dx + 1) + 3 (dy + 1) + 9 (dz + 1)."""
     dx = np.int64(x >= res) - np.int64(x < 0)
     dy = np.int64(y >= res) - np.int64(y < 0)
     dz = np.int64(z >= res) - np.int64(z < 0)
-    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
+    return (nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)],
+            (x - dx * res) + res * (y - dy * res) + res * res * (z - dz * res))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _nb_row(nb, buf, j, x, y, z, res):  # pragma: no cover - compiled
+    """The grid row of local voxel (x, y, z) of block ``j`` (``_neighbour``), or -1 where its block is not
+    allocated."""
+    p, local = _neighbour(nb, j, x, y, z, res)
     if p < 0:
         return np.int64(-1)
-    return buf[p] * res * res * res + (x - dx * res) + res * (y - dy * res) + res * res * (z - dz * res)
+    return buf[p] * res * res * res + local
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -818,10 +832,8 @@ def _gradient(tsdf, nb, buf, j, x, y, z, res, n):  # pragma: no cover - compiled
 def _edge_owner(nb, j, x, y, z, edges, e, res):  # pragma: no cover - compiled
     """The index (block position x res^3 + local voxel) of the voxel that owns edge ``e`` of the cube at local
     voxel (x, y, z) of block ``j``: the cube's corner it starts from, in this block or a forward neighbour."""
-    ox, oy, oz = x + edges[e, 0], y + edges[e, 1], z + edges[e, 2]
-    dx, dy, dz = np.int64(ox >= res), np.int64(oy >= res), np.int64(oz >= res)
-    p = nb[j, (dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)]
-    return p * res * res * res + (ox - dx * res) + res * (oy - dy * res) + res * res * (oz - dz * res)
+    p, local = _neighbour(nb, j, x + edges[e, 0], y + edges[e, 1], z + edges[e, 2], res)
+    return p * res * res * res + local
 
 
 @njit(cache=True, nogil=True)
@@ -845,7 +857,7 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
     n_tri = 0
     for j in range(m):
         for v in range(r3):
-            x, y, z = v % res, (v // res) % res, v // (res * res)
+            x, y, z = _voxel_xyz(v, res)
             inner = x < res - 1 and y < res - 1 and z < res - 1  # all 8 corners in this block
             c = 0
             for k in range(8):
@@ -892,7 +904,7 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
             o = owns[j * r3 + v]
             if o == 0:
                 continue
-            x, y, z = v % res, (v // res) % res, v // (res * res)
+            x, y, z = _voxel_xyz(v, res)
             row = buf[j] * r3 + v
             t_o = tsdf[row]
             no[:] = 0
@@ -924,7 +936,7 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
             c = code[j * r3 + v]
             if c == 0:
                 continue
-            x, y, z = v % res, (v // res) % res, v // (res * res)
+            x, y, z = _voxel_xyz(v, res)
             for t in range(0, 16, 3):
                 if tri_table[c, t] < 0:
                     break
@@ -950,7 +962,7 @@ def integrate_tsdf(tsdf, weight, color, keys, buf, lo, hi, res, extrinsic, intri
     (u, v) = (fx x / z + cx, fy y / z + cy) (through 1 / z), truncated to integers where 0 <= u <= W - 1 and
     0 <= v <= H - 1; with d = depth / depth_scale there, a voxel with 0 < d <= depth_max, z > 0 and
     sdf = d - z >= -sdf_trunc takes tsdf <- (w tsdf + min(sdf, sdf_trunc) / sdf_trunc) / (w + 1) and the
-    pixel's colour (``image`` RGB 0..255 as float32, x 255, read at the pixel it projects back to) the same
+    pixel's colour (``image`` uint8 RGB, as float32 x 255, read at the pixel it projects back to) the same
     way, into the stored dtype (uint16: truncated), and w <- w + 1. ``inverse`` holds 1 / (w + 1) for every
     weight and ``colour_column`` / ``colour_row`` the colour pixel of each depth column and row (-1: outside;
     ``colour_pixels``), as Open3D computes them per voxel."""

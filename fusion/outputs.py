@@ -47,8 +47,8 @@ def write_outputs(run: "MapRun", folder: str | Path, *, render: bool = True) -> 
     with one_blas_thread(), ThreadPoolExecutor(max_workers=4) as pool:
         # The map is only read from here on. map.npz (ISA-L's deflate and array copies), the map's tallies
         # (numpy), the picture (VTK) and the PLYs release the GIL for most of their work: they run beside the
-        # mesh (fusion.blas: without OpenBLAS's spinning threads), though not beside Open3D's extraction, which
-        # holds the GIL for all of its 1.7-1.9 s on both cores.
+        # mesh, whose marching cubes on a CPU map release it too (fusion.marching; Open3D's own extraction
+        # held it for all of its 1.4-1.9 s) (fusion.blas: without OpenBLAS's spinning threads).
         saved = pool.submit(save_map, smap, out / "map.npz")
         tallies = pool.submit(_tallies_then_warm_up, smap, render)
         mesh = smap.extract_mesh("class")
