@@ -1036,7 +1036,7 @@ def marching_cubes(tsdf, weight, color, keys, buf, nb, res, threshold, voxel_siz
 
 # -- depth and colour into the grid (``fusion.integrate.integrate_geometry``) -------------------------------
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")  # no zero test before each division: 9% of its time
 def integrate_tsdf(tsdf, weight, color, keys, buf, lo, hi, res, extrinsic, intrinsic, voxel_size, depth,
                    image, depth_scale, depth_max, sdf_trunc, inverse, colour_column,
                    colour_row):  # pragma: no cover - compiled
@@ -1049,7 +1049,8 @@ def integrate_tsdf(tsdf, weight, color, keys, buf, lo, hi, res, extrinsic, intri
     pixel's colour (``image`` uint8 RGB, as float32 x 255, read at the pixel it projects back to) the same
     way, into the stored dtype (uint16: truncated), and w <- w + 1. ``inverse`` holds 1 / (w + 1) for every
     weight and ``colour_column`` / ``colour_row`` the colour pixel of each depth column and row (-1: outside;
-    ``colour_pixels``), as Open3D computes them per voxel."""
+    ``colour_pixels``), as Open3D computes them per voxel. Divisions are IEEE's (numba's numpy error model):
+    a voxel at z = 0 gets an infinite pixel and is rejected, as it is by Open3D."""
     r3 = res * res * res
     h, w = depth.shape
     e = extrinsic

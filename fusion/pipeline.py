@@ -13,6 +13,9 @@ the files a run gives.
 """
 from __future__ import annotations
 
+import os
+import sys
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -40,6 +43,13 @@ SEGMENTERS = ("onnx", "labels", "none")
 """Named class-evidence sources: the bundled ONNX pipeline, the recording's ``labels/`` images, none."""
 TRUTH_EVERY = 2
 """Every n-th frame with label images is kept as ground truth for scoring the mesh."""
+READER_NICE = 10
+"""How many steps of Linux's nice the worker thread runs below the caller when it only reads frames (segmenter
+"labels" or "none"): fusion, the stage that sets the pace then, keeps both cores of a small machine while it
+computes, and reading takes what fusion leaves (the room's 90 frames on 2 cores: labels fusion 61.7 -> 56.9 ms
+a frame, reading 22 -> 30 ms beside it, the whole command the same). A worker that segments sets the pace
+itself and keeps the caller's priority."""
+
 DEPTH_WARNING = "depths of frame"
 """How the implausible-depth warning begins (it is given once, and repeated in a no-usable-frame error)."""
 PLAUSIBLE_DEPTH = (0.1, 10.0)
@@ -238,7 +248,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     for i in [i for i in decoded if i < start]:
         del decoded[i]
     with one_blas_thread():  # the stages share the cores (fusion.blas)
-        ahead = ThreadPoolExecutor(1, thread_name_prefix="prepare") if overlap else None
+        reader = _lower_priority if model is None else None  # it only reads: fusion sets the pace
+        ahead = ThreadPoolExecutor(1, thread_name_prefix="prepare", initializer=reader) if overlap else None
         pending = ahead.submit(_prepare, run, start, model, remap, decoded) if ahead and start < n else None
         try:
             for i in range(start, n):
@@ -269,6 +280,18 @@ def _after_frame(run: MapRun, i: int, n: int, start: int, tracker: Tracker | Non
         progress(i + 1 - start, n - start)
     if every and i > 0 and i % every == 0 and i + 1 < n:
         save_checkpoint(run, folder)
+
+
+def _lower_priority() -> None:
+    """Lower the calling thread's scheduling priority by ``READER_NICE`` (Linux, where priorities are per
+    thread; elsewhere, or where the system refuses, nothing)."""
+    if not sys.platform.startswith("linux"):
+        return
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + READER_NICE))
+    except OSError:
+        pass
 
 
 def _segmenter(segmenter: Any, library: MaterialLibrary, threads: int | None) -> tuple[str, Any]:

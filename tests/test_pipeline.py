@@ -4,6 +4,7 @@ import json
 import os
 import re
 import stat
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -263,6 +264,33 @@ def test_overlapped_stages_give_the_map_of_a_sequential_run():
         assert a.seconds.keys() == b.seconds.keys()
         if segmenter is None:
             assert ma.seen == mb.seen
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread priorities are Linux's")
+def test_a_worker_that_only_reads_runs_below_fusion_and_one_that_segments_beside_it(monkeypatch):
+    """With the labels segmenter the worker only reads frames: it runs READER_NICE steps below the caller,
+    so fusion, which sets the pace, keeps the cores; a worker that segments keeps the caller's priority."""
+    import threading
+
+    from fusion import pipeline
+
+    seen = []
+    preparing = pipeline._prepare
+
+    def prepare(*args):
+        if threading.current_thread() is not threading.main_thread():
+            seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return preparing(*args)
+
+    monkeypatch.setattr(pipeline, "_prepare", prepare)
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    seq = make_scene("board", frames=3, width=160, height=120, seed=3)
+    map_sequence(seq, segmenter="labels", voxel_size=0.02)
+    assert seen == [min(19, mine + pipeline.READER_NICE)] * 3
+    seen.clear()
+    map_sequence(seq, segmenter=_SlowSegmenter(LIB.k), voxel_size=0.02)
+    assert seen == [mine] * 3
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
 
 
 class _BlasWatcher(_SlowSegmenter):
