@@ -378,12 +378,12 @@ def _root(parent, s):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _touch_posterior(out, log_l, beta, row, has, total, initial, init_total, s, looks, surf_keys, surf_log,
-                     drag_point, drag_radius, drag_log, x, y, z):  # pragma: no cover - compiled
+                     surf_prior, drag_point, drag_radius, drag_log, x, y, z):  # pragma: no cover - compiled
     """``point_beliefs``' touch step for one corner: writes its posterior into ``out`` (k,) and returns True
     where touch evidence reaches it, else False (``out`` then holds its vision belief, unused). The vision
-    belief is beta / total (float32, ``initial`` where the corner has no evidence); its surface key and each
-    drag's ball as the docstring of ``point_beliefs`` says; the posterior as
-    ``inference.touch.segment_posterior``."""
+    belief is beta / total (float32, ``initial`` where the corner has no evidence), replaced by its surface's
+    ``surf_prior`` where its surface is touched; its surface key and each drag's ball as the docstring of
+    ``point_beliefs`` says; the posterior as ``inference.touch.segment_posterior``."""
     k = log_l.shape[0]
     look, top = 0, -1.0
     for j in range(k):
@@ -398,6 +398,7 @@ def _touch_posterior(out, log_l, beta, row, has, total, initial, init_total, s, 
         at = np.searchsorted(surf_keys, key)
         if at < surf_keys.shape[0] and surf_keys[at] == key:
             log_l += surf_log[at]
+            out[:] = surf_prior[at]
             hit = True
     for d in range(drag_point.shape[0]):
         r = drag_radius[d]
@@ -424,7 +425,8 @@ def _touch_posterior(out, log_l, beta, row, has, total, initial, init_total, s, 
 
 @njit(cache=True, nogil=True)
 def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, parent, initial, evidence_floor,
-                  looks, surf_keys, surf_log, drag_point, drag_radius, drag_log):  # pragma: no cover - compiled
+                  looks, surf_keys, surf_log, surf_prior, drag_point, drag_radius,
+                  drag_log):  # pragma: no cover - compiled
     """The point query's class beliefs (``fusion.query._corner_beliefs``) in one pass over points (n, 3)
     float64: each point's 8 corner voxels, their trilinear weights and their grid rows
     (through ``table``, the buffer index of every block of the box ``lo`` + [0, dims) of block coordinates,
@@ -441,8 +443,9 @@ def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, paren
 
     Touch evidence (``fusion.segments.Segments.evidence``) turns a corner's vision belief p_c into its
     posterior p_c exp(log L) / Z where it reaches: the summed log evidence ``surf_log`` of its surface (sorted
-    keys ``surf_keys``: root segment x ``looks`` + the class p_c ranks first) and ``drag_log`` of each drag
-    kept to its contact, whose ball (``drag_point``, ``drag_radius``) holds the corner's voxel point."""
+    keys ``surf_keys``: root segment x ``looks`` + the class p_c ranks first), whose vision belief
+    ``surf_prior`` then stands for p_c, and ``drag_log`` of each drag kept to its contact, whose ball
+    (``drag_point``, ``drag_radius``) holds the corner's voxel point."""
     n = points.shape[0]
     k = beta.shape[1]
     r3 = res * res * res
@@ -518,7 +521,8 @@ def point_beliefs(points, voxel_size, res, table, lo, dims, beta, segment, paren
             touched[c] = False
             if n_surf + n_drag > 0:
                 touched[c] = _touch_posterior(post[c], log_l, beta, row, has[c], total[c], initial, init_total,
-                                              s, looks, surf_keys, surf_log, drag_point, drag_radius, drag_log,
+                                              s, looks, surf_keys, surf_log, surf_prior, drag_point,
+                                              drag_radius, drag_log,
                                               (base[0] + (c & 1)) * voxel_size,
                                               (base[1] + ((c >> 1) & 1)) * voxel_size,
                                               (base[2] + ((c >> 2) & 1)) * voxel_size)
@@ -585,7 +589,7 @@ def belief_summaries(probs, a, var):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def voxel_tallies(beta, segment, weight, parent, blocks, keys, res, initial, voxel_size, looks, surf_keys,
-                  surf_log, drag_point, drag_radius, drag_log):  # pragma: no cover - compiled
+                  surf_log, surf_prior, drag_point, drag_radius, drag_log):  # pragma: no cover - compiled
     """One pass over the voxels of the blocks ``blocks`` (buffer indices; block coordinates ``keys``) for the
     map's summary: (voxels with class evidence per most likely class (k,) (``fusion.outputs.voxel_counts``);
     per root segment s (resolved through ``parent``), over its observed voxels (weight > 0): voxel count
@@ -626,7 +630,7 @@ def voxel_tallies(beta, segment, weight, parent, blocks, keys, res, initial, vox
             if touch:
                 local = row - b * r3
                 touched = _touch_posterior(post, log_l, beta, row, has, total, initial, init_total, s, looks,
-                                           surf_keys, surf_log, drag_point, drag_radius, drag_log,
+                                           surf_keys, surf_log, surf_prior, drag_point, drag_radius, drag_log,
                                            (keys[bi, 0] * res + local % res) * voxel_size,
                                            (keys[bi, 1] * res + local // res % res) * voxel_size,
                                            (keys[bi, 2] * res + local // (res * res)) * voxel_size)

@@ -229,43 +229,59 @@ class Segments:
         return out
 
     def evidence(self, segment: np.ndarray, look: np.ndarray,
-                 points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                 points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The touch evidence of voxels with root segments (n,) whose vision sees classes ``look`` (n,), at world
-        points (n, 3): (rows (m,) it reaches, their summed log evidence (m, k)); the rest have none."""
+        points (n, 3): (rows (m,) it reaches, their summed log evidence (m, k), the vision belief each of them
+        takes (m, k): its surface's (``touch_tables``) where its surface's drags agree, NaN where its own
+        stays); the rest have none."""
         parts: list[tuple[np.ndarray, np.ndarray]] = []
+        pooled: list[tuple[np.ndarray, np.ndarray]] = []
         if len(self.drag_segment):
-            surfaces, surface_log, contacts, radii, contact_log = self.touch_tables()
+            surfaces, surface_log, surface_prior, contacts, radii, contact_log = self.touch_tables()
             keys = surface_key(segment, look)
-            for key, log_l in zip(surfaces.tolist(), surface_log):
-                parts.append((np.flatnonzero(keys == key), log_l))
+            for key, log_l, prior in zip(surfaces.tolist(), surface_log, surface_prior):
+                on = np.flatnonzero(keys == key)
+                parts.append((on, log_l))
+                pooled.append((on, prior))
             for c, r, log_l in zip(contacts, radii, contact_log):
                 slab = np.flatnonzero(np.abs(points[:, 0] - c[0]) <= r)  # one pass over x, then the few near it
                 parts.append((slab[np.sum((points[slab] - c) ** 2, axis=1) <= r * r], log_l))
         if not parts:
-            return np.zeros(0, dtype=np.int64), np.zeros((0, self.k))
+            return np.zeros(0, dtype=np.int64), np.zeros((0, self.k)), np.zeros((0, self.k))
         rows, inverse = np.unique(np.concatenate([p[0] for p in parts]), return_inverse=True)
         log_l = np.zeros((len(rows), self.k))
         np.add.at(log_l, inverse, np.concatenate([np.broadcast_to(v, (len(r), self.k)) for r, v in parts]))
-        return rows, log_l
+        base = np.full((len(rows), self.k), np.nan)
+        for on, prior in pooled:  # a voxel has one surface
+            base[np.searchsorted(rows, on)] = prior
+        return rows, log_l, base
 
     def touch_tables(self) -> tuple[np.ndarray, ...]:
         """The touch evidence, as ``evidence`` applies it and ``fusion.kernels.point_beliefs`` takes it: the
-        surface keys whose drags agree, sorted (S,), their log evidence together (S, k), and the other drags'
-        contacts (D, 3), radii (D,) and log evidence (D, k), each of which reaches only its contact."""
+        surface keys whose drags agree, sorted (S,), their log evidence together (S, k), the surface's vision
+        belief (S, k: the mean eq. (5) belief of its voxels when it was first touched, ``drag_prior``), which
+        its voxels take in place of their own, and the other drags' contacts (D, 3), radii (D,) and log
+        evidence (D, k), each of which reaches only its contact."""
         whole = self.surface_evidence()
         keys = np.array(sorted(whole), dtype=np.int64)
-        local = np.array([int(key) not in whole for key in self._drag_surfaces()], dtype=bool)
+        surfaces = self._drag_surfaces()
+        local = np.array([int(key) not in whole for key in surfaces], dtype=bool)
+        first = [int(np.flatnonzero(surfaces == key)[0]) for key in keys.tolist()]
         return (keys, np.array([whole[int(key)] for key in keys], dtype=np.float64).reshape(-1, self.k),
+                self.drag_prior[first].astype(np.float64).reshape(-1, self.k),
                 self.drag_point[local], self.drag_radius[local], self.drag_log_z[local])
 
     def posterior(self, p: np.ndarray, segment: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Vision beliefs ``p`` (n, k) of voxels (root segments (n,), world points (n, 3)) with the touch
-        evidence applied where it reaches (``inference.touch.segment_posterior``); the look is p's top class."""
-        rows, log_l = self.evidence(segment, p.argmax(axis=1), points)
+        evidence applied where it reaches (``inference.touch.segment_posterior``): a voxel of a surface whose
+        drags agree starts from the surface's vision belief, not its own (the surface has one class); the
+        look is p's top class."""
+        rows, log_l, base = self.evidence(segment, p.argmax(axis=1), points)
         if not len(rows):
             return p
         out = np.array(p, dtype=np.float64)
-        out[rows] = segment_posterior(out[rows], log_l)
+        start = np.where(np.isnan(base), out[rows], base)
+        out[rows] = segment_posterior(start, log_l)
         return out
 
     # -- storage ---------------------------------------------------------------------------------------------

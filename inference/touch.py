@@ -38,8 +38,10 @@ least variable class). Counting the n samples as independent (rho = 0: f = 1/n, 
 A surface s with drags D_1..D_m has L_j = p(m_1..m_m | j) prod_d p(log s_d^2 | j) (``surface_log_evidence``):
 not the product of the drags' Z_j, which would count the uncertainty of the class's level once a drag (three
 20-sample drags at plywood's mean, 0.35-0.37, speak 5.6 nats for plywood against a painted wall, whose level
-is only known to +-0.2, counted drag by drag; one level shared by the wall's three spots makes it 3.0). A
-voxel of it whose vision belief is p_v (eq. 5) has P(z = j) ∝ p_v(j) L_j (``segment_posterior``). Whether
+is only known to +-0.2, counted drag by drag; one level shared by the wall's three spots makes it 3.0). The
+surface has one class and one vision belief p_S, the mean of its voxels' eq. (5) beliefs: each voxel of it
+has P(z = j) ∝ p_S(j) L_j (``segment_posterior``; each voxel's own belief in place of p_S let the voxels
+whose minority classes happen to favour a look-alike hold out against agreeing drags). Whether
 the drags share a class at all is the Bayes factor of "one class for all drags" against "a class of its own
 for each" (``agreement``).
 """

@@ -151,7 +151,7 @@ def test_compiled_query_of_a_touched_map_equals_the_numpy_reference(cone_small):
         for name, i in zip(materials, rng.choice(at, 2, replace=False)):
             assert m.probe_point(v[i], runs[name][0]).hit
     assert Q.compiles(m) and len(m.segments.drag_segment) == 4
-    keys, _, local_point, _, _ = m.segments.touch_tables()
+    keys, _, _, local_point, _, _ = m.segments.touch_tables()
     assert len(keys) >= 1 and len(local_point) >= 2  # a surface's evidence, drags kept to their contacts
     pts = np.concatenate([v, v[:3000] + rng.normal(0, 0.03, (3000, 3))])
     a, b = Q.query(m, pts), Q.query(m, pts, compiled=False)

@@ -176,6 +176,36 @@ def test_segment_posterior_is_bayes_rule_over_the_shared_class():
     assert (q.argmax(axis=1) == LIB.index("ice")).all()
 
 
+def test_a_touched_surface_takes_one_belief_so_no_voxel_of_it_vetoes_its_drags():
+    """A surface shares one class: its voxels start from the surface's vision belief (the mean eq. (5) belief
+    recorded with its first drag), not each from its own, so a voxel whose own belief puts the true class far
+    below a look-alike's (vision's minority classes vary by orders of magnitude) cannot hold out against
+    drags that agree; a voxel of another surface and a drag kept to its contact keep their own beliefs."""
+    from fusion.segments import Segments, surface_key
+
+    ice, wall, floor = LIB.index("ice"), LIB.index("painted_wall"), LIB.index("flooring")
+    p = np.full((3, LIB.k), 0.01)
+    p[:, floor] = 0.8
+    p[1, ice], p[1, wall] = 1e-4, 0.06  # one voxel of the surface whose own belief favours the wall 600:1
+    p /= p.sum(axis=1, keepdims=True)
+    segment, points = np.array([4, 4, 9]), np.zeros((3, 3))
+    log_l = np.full(LIB.k, -30.0)
+    log_l[ice], log_l[wall] = 0.0, -3.6  # three agreeing ice drags: 3.6 nats for ice over painted wall
+    table = Segments(LIB.k, MODEL)
+    table.new_ids(9)
+    prior = p[:2].mean(axis=0)
+    table.add_drag(4, floor, np.ones(3), 0.02, log_l, prior, 0.19, 1)
+    keys, surface_log, surface_prior, *_ = table.touch_tables()
+    assert keys.tolist() == [surface_key(np.array([4]), np.array([floor]))[0]]
+    np.testing.assert_array_equal(surface_prior[0], prior)
+    q = table.posterior(p, segment, points)
+    expect = segment_posterior(prior, surface_log[0])
+    np.testing.assert_allclose(q[:2], [expect, expect], rtol=1e-12)
+    assert (q[:2].argmax(axis=1) == ice).all()
+    assert segment_posterior(p[1], surface_log[0]).argmax() == wall  # each voxel from its own: a veto
+    np.testing.assert_array_equal(q[2], p[2])  # another surface: untouched
+
+
 def test_label_fusion_rule():
     ids, conf = fuse_label(np.array([0, 3, 3, 3]), np.array([0.0, 2.0, 1.0, 10.0]), np.array([5, 3, 4, 4]))
     assert ids.tolist() == [5, 3, 4, 3] and conf.tolist() == [1.0, 3.0, 1.0, 9.0]
