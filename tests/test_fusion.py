@@ -921,3 +921,25 @@ def test_weights_stay_at_the_cap_once_a_voxel_could_pass_it():
     m.integrate(frames[0].depth, frames[0].color, None, seq.intrinsics, frames[0].pose)
     assert m.attribute_view("weight").max() == MAX_WEIGHT
     assert m.attribute_view("weight").dtype == np.uint16
+
+
+def test_a_probability_map_with_a_nan_an_infinity_or_a_negative_value_is_refused_and_zeros_are_not():
+    """Probabilities are checked on their float32 bits, then by comparison where that fails: any NaN, infinity
+    or negative value anywhere is a user error; zeros (rows of no evidence) and -0.0 (which is >= 0) pass."""
+    from fusion.inputs import as_camera, as_semantics
+
+    k = default_library().k
+    cam = as_camera(np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]]), 16, 12)
+    rng = np.random.default_rng(0)
+    good = rng.random((12, 16, k)).astype(np.float32)
+    good[3, 4] = 0.0
+    assert as_semantics(good, cam, k).probs is not None
+    assert as_semantics(good.astype(np.float64), cam, k).probs.dtype == np.float32
+    signed = good.copy()
+    signed[5, 6, 2] = -0.0
+    assert as_semantics(signed, cam, k).probs is not None
+    for bad in (np.nan, np.inf, -np.inf, -1e-30, -0.5):
+        p = good.copy()
+        p[rng.integers(12), rng.integers(16), rng.integers(k)] = bad
+        with pytest.raises(InputError, match="probabilities must be finite and >= 0"):
+            as_semantics(p, cam, k)
