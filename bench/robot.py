@@ -219,12 +219,15 @@ def run() -> list[dict]:
            {"name": "correctly seen objects kept (>= 95% unchanged)", "value": 100 * float(np.mean(kept)),
             "unit": "%", "target": ">= 98", "ok": float(np.mean(kept)) >= 0.98,
             "note": f"{sum(kept)}/{len(seen)} trials of objects mostly right before touch; " + each(
-                lambda k: np.mean([r["changed"] <= 1 - KEPT for r in seen if r["realization"] == k]))},
+                lambda k: np.mean([r["changed"] <= 1 - KEPT for r in seen if r["realization"] == k]))
+                + "; of those not kept, " + str(sum(r["changed"] > 1 - KEPT and r["after"] > r["before"] for r in seen))
+                + " ended with more of their vertices true than before"},
            {"name": "  of them, objects of a measured material", "value": 100 * float(np.mean(kept_measured)),
             "unit": "%", "note": f"{sum(kept_measured)}/{len(kept_measured)}; the others ("
                                  f"{', '.join(unmeasured)}) have a hand-chosen friction prior that touch cannot "
-                                 f"confirm; not kept: " + ", ".join(f"{r['true_name']} {r['changed']:.0%}" for r in seen
-                                                                    if r["changed"] > 1 - KEPT)},
+                                 f"confirm; not kept (vertices changed, true before -> after): " + ", ".join(
+                                f"{r['true_name']} {r['changed']:.0%} ({r['before']:.0%} -> {r['after']:.0%})"
+                                for r in seen if r["changed"] > 1 - KEPT)},
            {"name": "spill: vertices of untouched objects that changed", "value": 100 * spill, "unit": "%",
             "target": "<= 1", "ok": spill <= 0.01, "note": f"{len(untouched)} trials of objects no drag touched; "
                                                             + each(lambda k: spill_of([r for r in untouched
