@@ -282,6 +282,18 @@ def test_a_worker_that_only_reads_runs_below_fusion_and_one_that_segments_beside
             seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
         return preparing(*args)
 
+    def may_lower(out: list) -> None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+            out.append(True)
+        except OSError:
+            out.append(False)
+    allowed: list = []
+    probe = threading.Thread(target=may_lower, args=(allowed,))
+    probe.start()
+    probe.join()
+    if not allowed[0]:
+        pytest.skip("this system does not let a thread lower its own priority")
     monkeypatch.setattr(pipeline, "_prepare", prepare)
     mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
     seq = make_scene("board", frames=3, width=160, height=120, seed=3)
