@@ -180,7 +180,7 @@ def test_a_touched_surface_takes_one_belief_so_no_voxel_of_it_vetoes_its_drags()
     """A surface shares one class: its voxels start from the surface's vision belief (the mean eq. (5) belief
     recorded with its first drag), not each from its own, so a voxel whose own belief puts the true class far
     below a look-alike's (vision's minority classes vary by orders of magnitude) cannot hold out against
-    drags that agree; a voxel of another surface and a drag kept to its contact keep their own beliefs."""
+    drags that agree; a voxel of another surface keeps its own belief."""
     from fusion.segments import Segments, surface_key
 
     ice, wall, floor = LIB.index("ice"), LIB.index("painted_wall"), LIB.index("flooring")
