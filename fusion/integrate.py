@@ -119,13 +119,13 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
     d_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth)).to(dev))
     blocks = smap.grid.compute_unique_block_coordinates(d_img, intr, extr, 1.0, s.depth_max,
                                                         s.trunc_voxel_multiplier)
-    smap.make_room(len(blocks))
-    if TSDF_KERNEL not in TSDF_KERNELS:
-        raise InputError(f"TOUCHMAP_TSDF must be {' or '.join(TSDF_KERNELS)}, got {TSDF_KERNEL!r}")
-    compiled = COMPILED and smap.on_cpu and TSDF_KERNEL == "compiled"
-    if compiled:
-        smap.grid.hashmap().activate(blocks)  # what Open3D's integrate does first
+    compiled = compiled_tsdf(smap.on_cpu)
+    if compiled:  # only the blocks the grid lacks: Open3D's activate wants room for every key it is given
+        new = blocks[smap.grid.hashmap().find(blocks)[1].logical_not()]
+        smap.make_room(len(new))  # which may make a new grid
+        smap.grid.hashmap().activate(new)
     else:
+        smap.make_room(len(blocks))
         c_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.asarray(color, dtype=np.float32)).to(dev))
         smap.grid.integrate(blocks, d_img, c_img, intr, extr, 1.0, s.depth_max, s.trunc_voxel_multiplier)
     # Looked up now, while Open3D's worker threads are awake: the same find costs ten times more later.
@@ -138,6 +138,15 @@ def integrate_geometry(smap: "SemanticMap", depth: np.ndarray, color: np.ndarray
         weight[weight > MAX_WEIGHT] = MAX_WEIGHT
     smap.last_block_coords = blocks
     return frame
+
+
+def compiled_tsdf(on_cpu: bool) -> bool:
+    """Whether a map (on the CPU or not) fuses depth and colour by the compiled kernel (``TSDF_KERNEL``), which
+    activates only a frame's new blocks, rather than by Open3D's own integrate, which activates all of them
+    and so needs room for a whole frame's besides the map's (``fusion.sizing``)."""
+    if TSDF_KERNEL not in TSDF_KERNELS:
+        raise InputError(f"TOUCHMAP_TSDF must be {' or '.join(TSDF_KERNELS)}, got {TSDF_KERNEL!r}")
+    return COMPILED and on_cpu and TSDF_KERNEL == "compiled"
 
 
 def _integrate_compiled(smap: "SemanticMap", frame: FrameBlocks, depth: np.ndarray, color: np.ndarray,

@@ -221,7 +221,7 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     tracked = not has_poses(seq)
     base = MapSettings.with_overrides(settings, overrides)
     decoded: dict[int, Any] = {}
-    smap = SemanticMap(library, preset, base, device=device, block_count=presize(seq, base, tracked, decoded))
+    smap = SemanticMap(library, preset, base, device=device, block_count=presize(seq, base, tracked, decoded, device))
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
                  source=dict(source or {"path": seq.name or None, "format": None}))
     remap = _remap(seq, library, name == "labels")

@@ -8,7 +8,11 @@ the blocks of the two ends of that band and of the surface point, for every ``pi
 adds a frame's blocks: Open3D activates a frame's blocks only while the grid could hold all of them, allocated
 or not, besides its own. The room at 1 cm (45 frames, 640x480) allocates 18,354 blocks, up to 3,700 a frame;
 this estimate gives 26,828 (it gave 21,730 without the frame's, so the map grew to 28,840 at the end; and
-34,139 when every surface block was dilated to its 26 neighbours).
+34,139 when every surface block was dilated to its 26 neighbours). The compiled integrate (``fusion.integrate``)
+activates only the blocks a frame adds, which need no such room: on the CPU a recording with poses is sized
+without the frame's blocks (the room's 90 frames: 21,720 blocks for the 18,634 it allocates, 26,795 with
+them), and as Open3D fills every block of its capacity when the grid is made, that is memory the map no longer
+holds (about 40 KB a block at 1 cm with 12 classes).
 """
 from __future__ import annotations
 
@@ -17,7 +21,10 @@ from typing import Any
 
 import numpy as np
 
+import open3d.core as o3c
+
 from fusion.grid import DEFAULT_BLOCK_COUNT
+from fusion.integrate import compiled_tsdf
 from fusion.settings import MapSettings
 
 MARGIN = 1.3
@@ -29,11 +36,12 @@ TRACKED_ROOM = 4
 
 
 def estimate_block_count(views: Iterable[tuple[np.ndarray, np.ndarray]], K: np.ndarray, voxel_size: float,
-                         block_resolution: int, depth_max: float, sdf_trunc: float, pixel_step: int = 4) -> int:
+                         block_resolution: int, depth_max: float, sdf_trunc: float, pixel_step: int = 4,
+                         frame_room: bool = True) -> int:
     """Blocks of the truncation bands of ``views`` ((depth (H, W) metres, T_wc) pairs): those holding each
-    sampled pixel's surface point and the two ends of its band along the ray, and the most blocks of one
-    view (Open3D activates a frame's blocks only while the grid could hold all of them besides its own),
-    times ``MARGIN``."""
+    sampled pixel's surface point and the two ends of its band along the ray, and, with ``frame_room``, the
+    most blocks of one view (Open3D's integrate activates a frame's blocks only while the grid could hold all
+    of them besides its own), times ``MARGIN``."""
     block = voxel_size * block_resolution
     keys = []
     largest = 0
@@ -49,7 +57,7 @@ def estimate_block_count(views: Iterable[tuple[np.ndarray, np.ndarray]], K: np.n
         largest = max(largest, len(view))
     if not keys:
         return 1
-    return max(int((len(np.unique(np.concatenate(keys))) + largest) * MARGIN), 1)
+    return max(int((len(np.unique(np.concatenate(keys))) + (largest if frame_room else 0)) * MARGIN), 1)
 
 
 def _packed(blocks: np.ndarray) -> np.ndarray:
@@ -59,10 +67,12 @@ def _packed(blocks: np.ndarray) -> np.ndarray:
     return (b[:, 0] << 42) | (b[:, 1] << 21) | b[:, 2]
 
 
-def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, Any] | None = None) -> int:
-    """Initial block capacity for mapping ``seq`` (a ``scenes.Sequence``): from ``SAMPLES`` frames spread over
-    it when its poses are known, else from its first frame times ``TRACKED_ROOM``; frames that cannot be
-    decoded are left out. The frames it decoded are put into ``decoded`` (index -> frame), when given, so
+def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, Any] | None = None,
+            device: str = "CPU:0") -> int:
+    """Initial block capacity for mapping ``seq`` (a ``scenes.Sequence``) into a map on ``device``: from
+    ``SAMPLES`` frames spread over it when its poses are known (room for a frame's blocks only where Open3D's
+    own integrate fuses them), else from its first frame, its blocks and the frame's, times ``TRACKED_ROOM``;
+    frames that cannot be decoded are left out. The frames it decoded are put into ``decoded`` (index -> frame), when given, so
     that mapping need not decode them again (a synthetic frame is rendered anew at each read: 0.5 s at
     640x480)."""
     from scenes import FrameError
@@ -78,6 +88,8 @@ def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, A
         views.append((f.depth, np.eye(4) if tracked else f.pose))
         if decoded is not None:
             decoded[int(i)] = f
+    frame_room = tracked or not compiled_tsdf(o3c.Device(device).get_type() == o3c.Device.DeviceType.CPU)
     estimate = estimate_block_count(views, seq.intrinsics.matrix(), settings.voxel_size,
-                                    settings.block_resolution, settings.depth_max, settings.sdf_trunc)
+                                    settings.block_resolution, settings.depth_max, settings.sdf_trunc,
+                                    frame_room=frame_room)
     return max(estimate * (TRACKED_ROOM if tracked else 1), DEFAULT_BLOCK_COUNT)

@@ -1,11 +1,12 @@
 """Sizing the grid: the pre-sized capacity (``fusion.sizing``) holds every block Open3D allocates for the
-recording and a frame's more, without the 26-neighbour dilation's near doubling, and is kept; a full grid
-grows 1.5-fold (``fusion.grid.GROWTH``)."""
+recording (and a frame's more, for Open3D's own integrate), without the 26-neighbour dilation's near
+doubling, and is kept; a full grid grows 1.5-fold (``fusion.grid.GROWTH``)."""
 from __future__ import annotations
 
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import open3d as o3d
 import open3d.core as o3c
 
@@ -30,19 +31,27 @@ def allocated_blocks(seq, s: MapSettings) -> tuple[int, int]:
     return len(blocks), largest
 
 
-def test_a_presized_map_holds_the_rooms_blocks_without_growing_and_with_little_to_spare():
-    """Open3D activates a frame's blocks only while the grid could hold all of them besides its own, so the
-    capacity must exceed the recording's blocks by a frame's."""
-    from fusion import SemanticMap
+@pytest.mark.parametrize("kernel", ["compiled", "open3d"])
+def test_a_presized_map_holds_the_rooms_blocks_without_growing_and_with_little_to_spare(monkeypatch, kernel):
+    """Open3D's integrate activates a frame's blocks only while the grid could hold all of them besides its
+    own, so its capacity must exceed the recording's blocks by a frame's; the compiled integrate activates
+    only the blocks a frame adds, and its capacity holds the recording's blocks with less to spare."""
+    from fusion import SemanticMap, integrate
     from inference.library import default_library
 
+    monkeypatch.setattr(integrate, "TSDF_KERNEL", kernel)
     seq = make_scene("room", noise=True, frames=8, width=160, height=120)
     s = MapSettings(voxel_size=0.02)
     used, largest = allocated_blocks(seq, s)
+    need = used + largest if kernel == "open3d" else used
     capacity = presize(seq, s, False)
-    assert used + largest <= capacity <= 1.5 * (used + largest)
+    assert need <= capacity <= 1.5 * need
+    if kernel == "compiled":  # no room for a frame: smaller than for Open3D's by about its blocks
+        monkeypatch.setattr(integrate, "TSDF_KERNEL", "open3d")
+        assert presize(seq, s, False) - capacity >= largest
+        monkeypatch.setattr(integrate, "TSDF_KERNEL", kernel)
     frames = list(seq.frames)
-    for frames in (frames, frames[:1] * 2):  # the same view twice: twice its blocks are needed
+    for frames in (frames, frames[:1] * 2):  # the same view twice: with Open3D's, twice its blocks are needed
         seq = replace(seq, frames=frames)
         capacity = presize(seq, s, False)
         m = SemanticMap(default_library(), settings=s, block_count=capacity)
