@@ -17,8 +17,9 @@ import os
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
@@ -48,7 +49,9 @@ READER_NICE = 10
 "labels" or "none"): fusion, the stage that sets the pace then, keeps both cores of a small machine while it
 computes, and reading takes what fusion leaves (the room's 90 frames on 2 cores: labels fusion 61.7 -> 56.9 ms
 a frame, reading 22 -> 30 ms beside it, the whole command the same). A worker that segments sets the pace
-itself and keeps the caller's priority."""
+itself and keeps the caller's priority; its frames are then read one ahead in a thread of their own, this far
+below (the room's 90 frames with the bundled models, three interleaved pairs: 8.7-9.1 -> 8.3 s, reading
+16 -> 37-42 ms a frame where it waits for the cores)."""
 
 DEPTH_WARNING = "depths of frame"
 """How the implausible-depth warning begins (it is given once, and repeated in a no-usable-frame error)."""
@@ -203,8 +206,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     every frame. ``checkpoint``: a folder for checkpoints every ``checkpoint_every`` frames (0: none);
     ``resume`` continues from the checkpoint there. ``tracking`` configures the camera tracker of a
     recording without poses (``fusion.tracking.TrackingSettings``). ``overlap`` reads and segments frame
-    i + 1 in a worker thread while frame i is tracked and fused; frames are still applied one by one in
-    order, so the map is the one a sequential run (``overlap=False``) gives. ``source`` describes the input
+    i + 1 in a worker thread while frame i is tracked and fused (with a segmenter model, frame i + 2 is read
+    in another meanwhile); frames are still applied one by one in order, so the map is the one a sequential run (``overlap=False``) gives. ``source`` describes the input
     for the summary (filled in when ``seq`` is a folder). A run where no frame can be used raises
     ``InputError``.
     """
@@ -250,19 +253,31 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     with one_blas_thread():  # the stages share the cores (fusion.blas)
         reader = _lower_priority if model is None else None  # it only reads: fusion sets the pace
         ahead = ThreadPoolExecutor(1, thread_name_prefix="prepare", initializer=reader) if overlap else None
-        pending = ahead.submit(_prepare, run, start, model, remap, decoded) if ahead and start < n else None
+        reads = ThreadPoolExecutor(1, thread_name_prefix="read", initializer=_lower_priority) \
+            if overlap and model is not None else None  # the next frame but one read while one is segmented
+        pending: deque[Future] = deque()
+
+        def submit(j: int) -> None:
+            if j < n:
+                read = reads.submit(_read, run, j, decoded) if reads is not None else None
+                pending.append(ahead.submit(_prepare, run, j, model, remap, decoded, read))
+
+        depth = 0 if ahead is None else 2 if reads is not None else 1  # frames being prepared ahead
         try:
+            for j in range(start, start + depth):
+                submit(j)
             for i in range(start, n):
-                if pending is not None:
-                    prepared = pending.result()
-                    pending = ahead.submit(_prepare, run, i + 1, model, remap, decoded) if i + 1 < n else None
+                if pending:
+                    prepared = pending.popleft().result()
+                    submit(i + depth)
                 else:
                     prepared = _prepare(run, i, model, remap, decoded)
                 _apply(run, prepared, tracker)
                 _after_frame(run, i, n, start, tracker, progress, every, folder)
         finally:
-            if ahead is not None:
-                ahead.shutdown(cancel_futures=True)
+            for pool in (ahead, reads):
+                if pool is not None:
+                    pool.shutdown(cancel_futures=True)
     if not run.used:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
         hint = "".join(f"; {w}" for w in run.warnings if w.startswith(DEPTH_WARNING))
@@ -346,6 +361,16 @@ def _resume_tracker(run: MapRun, tracker: Tracker) -> None:
         tracker.accept(run.trajectory[i], frame.depth, frame.color)
 
 
+class Read(NamedTuple):
+    """Frame ``index`` read and checked: ``frame`` (None if it could not be read), ``reason`` it is skipped
+    (or None), and the seconds it took."""
+
+    index: int
+    frame: Any
+    reason: str | None
+    io: float
+
+
 class Prepared(NamedTuple):
     """Frame ``index`` read, checked and segmented, not yet applied to the run: ``frame`` (None if it was
     skipped, ``reason`` then says why), its class evidence, instances, label image for scoring, and the
@@ -361,21 +386,27 @@ class Prepared(NamedTuple):
     segmentation: float
 
 
-def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded: dict[int, Any]) -> Prepared:
-    """Read (or take from ``decoded``, the frames sizing read, which gives it up), check and segment frame
-    ``i``; touches nothing of ``run`` but reads its settings, so it can run in a worker thread while the
-    previous frame is fused (onnxruntime, OpenCV and Open3D release the GIL)."""
+def _read(run: MapRun, i: int, decoded: dict[int, Any]) -> Read:
+    """Read (or take from ``decoded``, the frames sizing read, which gives it up) and check frame ``i``."""
     from scenes import FrameError
 
     t0 = time.perf_counter()
     try:
         frame = decoded.pop(i) if i in decoded else run.sequence.frames[i]
     except FrameError as e:
-        return Prepared(i, None, str(e), None, None, None, time.perf_counter() - t0, 0.0)
-    reason = frame_fault(frame, run.map.settings.depth_max)
-    t1 = time.perf_counter()
-    if reason:
-        return Prepared(i, frame, reason, None, None, None, t1 - t0, 0.0)
+        return Read(i, None, str(e), time.perf_counter() - t0)
+    return Read(i, frame, frame_fault(frame, run.map.settings.depth_max), time.perf_counter() - t0)
+
+
+def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded: dict[int, Any],
+             read: Future | None = None) -> Prepared:
+    """Frame ``i`` read (by ``_read``, here or in the ``read`` future), checked and segmented; touches nothing
+    of ``run`` but reads its settings, so it can run in a worker thread while the previous frame is fused
+    (onnxruntime, OpenCV and Open3D release the GIL)."""
+    r = read.result() if read is not None else _read(run, i, decoded)
+    if r.reason:
+        return Prepared(i, r.frame, r.reason, None, None, None, r.io, 0.0)
+    frame, t1 = r.frame, time.perf_counter()
     labels = None if frame.labels is None or remap is None else remap[frame.labels]
     instances = None
     if callable(getattr(model, "predict_parts", None)):
@@ -385,11 +416,11 @@ def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded:
         semantics = model.predict(frame.color)
     elif run.segmenter == "labels":
         if frame.labels is None:
-            return Prepared(i, frame, "no labels image (--segmenter labels)", None, None, None, t1 - t0, 0.0)
+            return Prepared(i, frame, "no labels image (--segmenter labels)", None, None, None, r.io, 0.0)
         semantics, instances = labels, frame.instances
     else:
         semantics = None
-    return Prepared(i, frame, None, semantics, instances, labels, t1 - t0, time.perf_counter() - t1)
+    return Prepared(i, frame, None, semantics, instances, labels, r.io, time.perf_counter() - t1)
 
 
 def _apply(run: MapRun, p: Prepared, tracker: Tracker | None) -> None:

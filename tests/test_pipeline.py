@@ -249,9 +249,15 @@ class _SlowSegmenter:
 
 
 def test_overlapped_stages_give_the_map_of_a_sequential_run():
-    """Reading and segmenting frame i + 1 while frame i is fused changes nothing: the same map (bit for bit),
-    frames used and skipped, trajectory and timings' keys, with labels and with a segmenter object."""
+    """Reading and segmenting frame i + 1 (and, with a segmenter object, reading frame i + 2) while frame i is
+    fused changes nothing: the same map (bit for bit), frames used and skipped (a frame without depth among
+    them), trajectory and timings' keys, with labels and with a segmenter object."""
+    from dataclasses import replace
+
     seq = make_scene("board", frames=8, width=160, height=120, seed=3)
+    frames = list(seq.frames)
+    frames[4] = replace(frames[4], depth=np.zeros_like(frames[4].depth))
+    seq = replace(seq, frames=frames)
     for segmenter in ("labels", None):
         runs = []
         for overlap in (True, False):
@@ -259,7 +265,7 @@ def test_overlapped_stages_give_the_map_of_a_sequential_run():
             runs.append((map_sequence(seq, segmenter=model, overlap=overlap, voxel_size=0.02), model))
         (a, ma), (b, mb) = runs
         same_tables(voxel_table(a.map), voxel_table(b.map))
-        assert a.used == b.used and a.skipped == b.skipped and len(a.used) == 8
+        assert a.used == b.used and a.skipped == b.skipped and len(a.used) == 7 and a.skipped[0]["frame"] == 4
         assert all(np.array_equal(a.trajectory[i], b.trajectory[i]) for i in a.used)
         assert a.seconds.keys() == b.seconds.keys()
         if segmenter is None:
@@ -267,20 +273,27 @@ def test_overlapped_stages_give_the_map_of_a_sequential_run():
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread priorities are Linux's")
-def test_a_worker_that_only_reads_runs_below_fusion_and_one_that_segments_beside_it(monkeypatch):
+def test_reading_runs_below_fusion_and_segmenting_beside_it(monkeypatch):
     """With the labels segmenter the worker only reads frames: it runs READER_NICE steps below the caller,
-    so fusion, which sets the pace, keeps the cores; a worker that segments keeps the caller's priority."""
+    so fusion, which sets the pace, keeps the cores; a worker that segments keeps the caller's priority, and
+    the frames it segments are read in a thread of their own, READER_NICE steps below."""
     import threading
 
     from fusion import pipeline
 
-    seen = []
-    preparing = pipeline._prepare
+    seen, read = [], []
+    preparing, reading = pipeline._prepare, pipeline._read
 
     def prepare(*args):
         if threading.current_thread() is not threading.main_thread():
             seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
         return preparing(*args)
+
+    def read_frame(*args):
+        if threading.current_thread() is not threading.main_thread():
+            read.append((threading.current_thread().name.split("_")[0],
+                         os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+        return reading(*args)
 
     def may_lower(out: list) -> None:
         try:
@@ -295,13 +308,15 @@ def test_a_worker_that_only_reads_runs_below_fusion_and_one_that_segments_beside
     if not allowed[0]:
         pytest.skip("this system does not let a thread lower its own priority")
     monkeypatch.setattr(pipeline, "_prepare", prepare)
+    monkeypatch.setattr(pipeline, "_read", read_frame)
     mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    low = min(19, mine + pipeline.READER_NICE)
     seq = make_scene("board", frames=3, width=160, height=120, seed=3)
     map_sequence(seq, segmenter="labels", voxel_size=0.02)
-    assert seen == [min(19, mine + pipeline.READER_NICE)] * 3
-    seen.clear()
+    assert seen == [low] * 3 and read == [("prepare", low)] * 3
+    seen.clear(), read.clear()
     map_sequence(seq, segmenter=_SlowSegmenter(LIB.k), voxel_size=0.02)
-    assert seen == [mine] * 3
+    assert seen == [mine] * 3 and read == [("read", low)] * 3
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
 
 
