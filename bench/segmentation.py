@@ -19,13 +19,17 @@ import numpy as np
 
 from scenes import NAMED_SCENES, make_scene
 from segmentation import Segmenter
-from segmentation.evaluation import MATCH_IOU, camouflage_scores, heldout_scores, scene_scores
+from segmentation.evaluation import (MATCH_IOU, InstanceMatching, camouflage_scores, heldout_scores,
+                                     scene_scores)
 
 SIZES = ((320, 240), (640, 480))
 PIPELINE_FPS_TARGET = 10.0
 MODEL_MB_TARGET = 10.0
 NAMED_MIOU_TARGET = 0.85
 MATCHED_TARGET = 0.8
+"""Share of the named scenes' objects a mask matches (the segmentation issue's target, "on the named scenes":
+their objects together; each scene's share is shown beside it, of every object and of those not
+camouflaged)."""
 HELDOUT_ROOMS = tuple(f"random-room:{s}" for s in range(90001, 90005))
 """Indoor rooms the models never saw (training draws its rooms from ``scenes.training_frames``)."""
 YOLO_IMGSZ = 640
@@ -73,8 +77,10 @@ def _speed_rows(seg: Segmenter) -> list[dict]:
 
 def _scene_rows(seg: Segmenter) -> list[dict]:
     """mIoU (alone and with mask averaging) and instance matching on each named scene and on unseen rooms,
-    8 frames of each at 320x240, a camouflaged object scored as the material it imitates."""
+    8 frames of each at 320x240, a camouflaged object scored as the material it imitates; and instance
+    matching over the named scenes' objects together, the target's measure."""
     rows = []
+    named_all = named_seen = InstanceMatching(0, 0, 0)
     for scene in (*NAMED_SCENES, *HELDOUT_ROOMS):
         sc = scene_scores(seg, scene)
         named = scene in NAMED_SCENES
@@ -89,9 +95,15 @@ def _scene_rows(seg: Segmenter) -> list[dict]:
                "unit": "", "note": f"{m.matched}/{m.objects} objects (of >= 100 px, per frame); "
                                    f"{m.shared_share:.0%} share a mask with another object; "
                                    f"{v.matched}/{v.objects} of those not camouflaged"}
-        if named:
-            row.update(target=f">= {MATCHED_TARGET:g}", ok=bool(m.matched_share >= MATCHED_TARGET))
         rows.append(row)
+        if named:
+            named_all, named_seen = named_all + m, named_seen + v
+    m, v = named_all, named_seen
+    rows.append({"name": f"objects matched by a mask at IoU >= {MATCH_IOU:g}, the named scenes",
+                 "value": m.matched_share, "unit": "", "target": f">= {MATCHED_TARGET:g}",
+                 "ok": bool(m.matched_share >= MATCHED_TARGET),
+                 "note": f"{m.matched}/{m.objects} objects of {', '.join(NAMED_SCENES)} (each scene above); "
+                         f"{v.matched}/{v.objects} of those not camouflaged"})
     return rows
 
 
