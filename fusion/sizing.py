@@ -12,7 +12,7 @@ this estimate gives 26,828 (it gave 21,730 without the frame's, so the map grew 
 activates only the blocks a frame adds, which need no such room: on the CPU a recording with poses is sized
 without the frame's blocks (the room's 90 frames: 21,720 blocks for the 18,634 it allocates, 26,795 with
 them), and as Open3D fills every block of its capacity when the grid is made, that is memory the map no longer
-holds (about 40 KB a block at 1 cm with 12 classes).
+holds (40 KB a block of 8³ voxels with the 15 classes of the default library).
 """
 from __future__ import annotations
 
