@@ -247,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     from fusion.batch import CPUS_PER_MAP, MEMORY_PER_MAP_GB
     from fusion.demo import DEMO_SCENES
     from fusion.recording import BAG_OPTIONS
-    from fusion.pipeline import CHECKPOINT_EVERY, SEGMENTERS
+    from fusion.pipeline import CHECKPOINT_EVERY, SEGMENT_EVERY, SEGMENTERS
     from inference.presets import PRESETS
     from scenes.formats.detect import FORMATS
 
@@ -307,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
     maps.add_argument("--inference-size", metavar="WxH|native",
                       help="segment images at this size, results upsampled to the image (default: 320x240 for the "
                            "bundled models, which see that size whatever the image; native for --fastsam models)")
+    maps.add_argument("--segment-every", type=int, default=SEGMENT_EVERY, metavar="N",
+                      help="segment frames 0, N, 2N, ... only: class evidence and segments from those, depth and "
+                           "colour from every frame (a speed option for recordings whose consecutive frames see "
+                           f"nearly the same; default {SEGMENT_EVERY}, every frame)")
     maps.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="N",
                       help=f"write a checkpoint into the map's folder every N frames (0: never; default "
                            f"{CHECKPOINT_EVERY})")

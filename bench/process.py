@@ -1,8 +1,8 @@
 """`process` end to end at room scale, as a user runs it: the room scene at 640x480, 1 cm, one `app.py
 process` command per segmenter (``none``: depth and colour alone; ``labels``; ``onnx``, the bundled models),
 each a fresh process (start-up, numba's cached kernels and export included), all in one run, and ``none`` once
-more with Open3D's own integrate (``TOUCHMAP_TSDF=open3d``), the peer: fusion ratios against it; the four
-commands in turns, ``ROUNDS`` times; peak memory of each command (its own ``VmHWM``, see ``bench.peak``). And
+more with Open3D's own integrate (``TOUCHMAP_TSDF=open3d``), the peer: fusion ratios against it; ``onnx``
+once more segmenting every second frame (``--segment-every 2``); the five commands in turns, ``ROUNDS`` times; peak memory of each command (its own ``VmHWM``, see ``bench.peak``). And
 tracking accuracy without poses."""
 from __future__ import annotations
 
@@ -26,15 +26,22 @@ ROUNDS = 2
 """Each command runs this many times, in turns; a row gives the better round (the least time, the most frames
 a second) and its note both: this host's speed moves by 20-30% within minutes. Peak memory is the larger."""
 ROOT = Path(__file__).resolve().parents[1]
+SPARSE = "onnx, --segment-every 2"
+COMMANDS = (("peer", "none", "open3d"), ("none", "none", "compiled"), ("labels", "labels", "compiled"),
+            ("onnx", "onnx", "compiled"), (SPARSE, "onnx", "compiled", "--segment-every", "2"))
+"""(row key, --segmenter, TOUCHMAP_TSDF, further options) of each command of a round: Open3D's own integrate
+(the peer), the three segmenters, and the bundled models segmenting every second frame (the speed option;
+the targets are the default's, every frame)."""
 
 
-def _command(seq_dir: Path, out: Path, segmenter: str, tsdf: str = "compiled") -> tuple[dict, float, float]:
+def _command(seq_dir: Path, out: Path, segmenter: str, tsdf: str = "compiled",
+             *extra: str) -> tuple[dict, float, float]:
     """(summary, wall seconds, peak RSS in MiB) of one ``app.py process`` in a fresh Python, depth and colour
     fused by ``tsdf`` (``TOUCHMAP_TSDF``: ``open3d`` is Open3D's own integrate); the peak is the command's own
     (``bench.peak``), not counting this process's memory."""
     peak = out.parent / f"peak_{out.name}.txt"
     cmd = [sys.executable, "-m", "bench.peak", str(peak), str(ROOT / "app.py"), "process", str(seq_dir),
-           "--out", str(out), "--segmenter", segmenter, "--checkpoint-every", "0"]
+           "--out", str(out), "--segmenter", segmenter, "--checkpoint-every", "0", *extra]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                           env={**os.environ, "TOUCHMAP_TSDF": tsdf})
@@ -49,10 +56,9 @@ def _room_rows(tmp: Path) -> list[dict]:
     rounds: dict[str, list[tuple[dict, float, float]]] = {}
     loads = []
     for _ in range(ROUNDS):
-        for seg, tsdf in (("none", "open3d"), ("none", "compiled"), ("labels", "compiled"), ("onnx", "compiled")):
+        for key, seg, tsdf, *extra in COMMANDS:
             loads.append(os.getloadavg()[0])
-            key = "peer" if tsdf == "open3d" else seg
-            rounds.setdefault(key, []).append(_command(tmp / "room", tmp / f"out_{key}", seg, tsdf))
+            rounds.setdefault(key, []).append(_command(tmp / "room", tmp / f"out_{key}", seg, tsdf, *extra))
     load = f"load average {', '.join(f'{x:.1f}' for x in loads)} before each command, {os.cpu_count()} CPUs"
     each = {key: [1e3 * s["timings_s"]["fusion"] / s["frames"]["used"] for s, _, _ in r] for key, r in rounds.items()}
     per = {key: min(v) for key, v in each.items()}
@@ -78,6 +84,12 @@ def _room_rows(tmp: Path) -> list[dict]:
     rows.append({"name": "room: segmentation per frame (bundled models)", "value":
                  1e3 * s["timings_s"]["segmentation"] / s["frames"]["used"], "unit": "ms",
                  "note": "overlapped with fusion (a worker thread segments frame i+1 while frame i is fused)"})
+    s, wall, _ = runs[SPARSE]
+    fps, acc = s["frames"]["used"] / wall, 100 * s["label_accuracy"]
+    rows.append({"name": f"room: end to end, {SPARSE}", "value": fps, "unit": "fps",
+                 "note": f"whole command {wall:.1f} s (rounds {walls[SPARSE]} s); fusion "
+                         f"{per[SPARSE]:.1f} ms a frame; label accuracy per vertex {acc:.2f}%; the frames' class "
+                         f"evidence and segments from every second frame (the targets are every frame's)"})
     for seg in ("none", "labels", "onnx"):
         s, wall, peak = runs[seg]
         size = (tmp / f"out_{seg}" / "map.npz").stat().st_size / 2 ** 20

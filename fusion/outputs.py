@@ -128,6 +128,7 @@ def summary(run: "MapRun", mesh: SemanticMesh, tallies: dict, accuracy: float | 
         "sequence": run.source,
         "warnings": run.warnings,
         "segmenter": run.segmenter,
+        "segment_every": run.segment_every,
         "preset": smap.preset.name,
         "voxel_size": smap.settings.voxel_size,
     }

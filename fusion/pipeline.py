@@ -44,6 +44,9 @@ SEGMENTERS = ("onnx", "labels", "none")
 """Named class-evidence sources: the bundled ONNX pipeline, the recording's ``labels/`` images, none."""
 TRUTH_EVERY = 2
 """Every n-th frame with label images is kept as ground truth for scoring the mesh."""
+SEGMENT_EVERY = 1
+"""Every how many frames the class evidence and the segments come from (frame 0, then every n-th; depth and
+colour from every frame): ``map_sequence``'s ``segment_every``, ``--segment-every``."""
 READER_NICE = 10
 """How many steps of Linux's nice the worker thread runs below the caller when it only reads frames (segmenter
 "labels" or "none"): fusion, the stage that sets the pace then, keeps both cores of a small machine while it
@@ -100,6 +103,8 @@ class MapRun:
     scale); summary.json lists them."""
     next_frame: int = 0
     """The first frame not yet processed (a checkpoint resumes there)."""
+    segment_every: int = SEGMENT_EVERY
+    """Frames 0, n, 2n, ... give class evidence and segments; the others depth and colour only."""
 
     @property
     def fps(self) -> float:
@@ -194,7 +199,7 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
                  progress: Callable[[int, int], None] | None = None, checkpoint: str | Path | None = None,
                  checkpoint_every: int = CHECKPOINT_EVERY, resume: bool = False, threads: int | None = None,
                  source: dict | None = None, tracking: TrackingSettings | None = None, overlap: bool = True,
-                 **overrides: Any) -> MapRun:
+                 segment_every: int = SEGMENT_EVERY, **overrides: Any) -> MapRun:
     """Map a recording: ``seq`` a ``scenes.Sequence`` or a folder (any layout ``scenes.read_any`` reads).
 
     ``segmenter``: "onnx" (the bundled models, ``threads`` onnxruntime threads each), "labels" (the
@@ -207,9 +212,11 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     ``resume`` continues from the checkpoint there. ``tracking`` configures the camera tracker of a
     recording without poses (``fusion.tracking.TrackingSettings``). ``overlap`` reads and segments frame
     i + 1 in a worker thread while frame i is tracked and fused (with a segmenter model, frame i + 2 is read
-    in another meanwhile); frames are still applied one by one in order, so the map is the one a sequential run (``overlap=False``) gives. ``source`` describes the input
-    for the summary (filled in when ``seq`` is a folder). A run where no frame can be used raises
-    ``InputError``.
+    in another meanwhile); frames are still applied one by one in order, so the map is the one a
+    sequential run (``overlap=False``) gives. ``segment_every`` n: only frames 0, n, 2n, ... are segmented
+    (class evidence and segments), the others give depth and colour (a speed option: see the README's
+    measurements). ``source`` describes the input for the summary (filled in when ``seq`` is a folder). A run
+    where no frame can be used raises ``InputError``.
     """
     from scenes import has_poses, read_any
 
@@ -219,6 +226,9 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
         source = describe_source(path, fmt, seq)
     if len(seq.frames) == 0:
         raise InputError(f"{seq.name or 'the sequence'}: the sequence has no frames")
+    if isinstance(segment_every, bool) or not isinstance(segment_every, (int, np.integer)) or segment_every < 1:
+        raise InputError(f"the segmentation stride (--segment-every, segment_every=) must be a whole number of "
+                         f"frames, at least 1, got {segment_every!r}")
     library = library or default_library()
     name, model = _segmenter(segmenter, library, threads)
     tracked = not has_poses(seq)
@@ -226,7 +236,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     decoded: dict[int, Any] = {}
     smap = SemanticMap(library, preset, base, device=device, block_count=presize(seq, base, tracked, decoded, device))
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
-                 source=dict(source or {"path": seq.name or None, "format": None}))
+                 source=dict(source or {"path": seq.name or None, "format": None}),
+                 segment_every=int(segment_every))
     remap = _remap(seq, library, name == "labels")
     if segmenter == "onnx" and not getattr(seq, "synthetic", False):
         run.warnings.append(BUNDLED_MODELS_WARNING)  # a resumed run gets its warnings from the checkpoint
@@ -400,7 +411,8 @@ def _read(run: MapRun, i: int, decoded: dict[int, Any]) -> Read:
 
 def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded: dict[int, Any],
              read: Future | None = None) -> Prepared:
-    """Frame ``i`` read (by ``_read``, here or in the ``read`` future), checked and segmented; touches nothing
+    """Frame ``i`` read (by ``_read``, here or in the ``read`` future), checked and segmented (when it falls
+    on ``run.segment_every``'s stride; labels for scoring either way); touches nothing
     of ``run`` but reads its settings, so it can run in a worker thread while the previous frame is fused
     (onnxruntime, OpenCV and Open3D release the GIL)."""
     r = read.result() if read is not None else _read(run, i, decoded)
@@ -409,7 +421,9 @@ def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded:
     frame, t1 = r.frame, time.perf_counter()
     labels = None if frame.labels is None or remap is None else remap[frame.labels]
     instances = None
-    if callable(getattr(model, "predict_parts", None)):
+    if i % run.segment_every:
+        semantics = None
+    elif callable(getattr(model, "predict_parts", None)):
         parts = model.predict_parts(frame.color)
         semantics, instances = parts.probs, parts.instance_image()
     elif model is not None:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from inference.errors import InputError
-from fusion.pipeline import CHECKPOINT_EVERY
+from fusion.pipeline import CHECKPOINT_EVERY, SEGMENT_EVERY
 
 BAG_OPTIONS = {"color_topic": "colour image topic", "depth_topic": "depth image topic", "world_frame": "TF world "
                "frame", "pose_topic": "pose topic (/tf, Odometry or PoseStamped)", "camera_frame": "camera's TF frame"}
@@ -38,7 +38,9 @@ class RecordingOptions:
     ONNX files of the user's own models, ``label_map`` ("dms" or a JSON file) for a SegFormer without class
     names and ``class_nms`` for a multi-class YOLOv8-seg; ``mask_refine`` False thresholds the masks without
     the guided filter (``segmentation.refine``); ``inference_size`` "WxH" or "native", the size images
-    are segmented at (None: the bundled models' 320x240, your own models' native size); ``voxel_size`` and ``depth_max`` in metres (None:
+    are segmented at (None: the bundled models' 320x240, your own models' native size); ``segment_every``
+    n segments frames 0, n, 2n, ... only (class evidence and segments; depth and colour from every frame);
+    ``voxel_size`` and ``depth_max`` in metres (None:
     ``MapSettings``' defaults); ``preset``; ``library`` a material library JSON (None: the shipped one);
     ``device`` Open3D's; ``threads`` onnxruntime threads per model; ``checkpoint_every`` frames between checkpoints (0: never);
     ``render`` whether to write render.png; ``probes`` a probes.json to apply after fusion.
@@ -59,6 +61,7 @@ class RecordingOptions:
     class_nms: bool = False
     mask_refine: bool = True
     inference_size: str | None = None
+    segment_every: int = SEGMENT_EVERY
     voxel_size: float | None = None
     depth_max: float | None = None
     preset: str = "default"
@@ -159,7 +162,7 @@ def map_recording(seq: str | Path, out: str | Path, options: RecordingOptions | 
     try:
         run = map_sequence(sequence, segmenter=segmenter, library=library, preset=o.preset, device=o.device,
                            threads=o.threads, progress=progress, checkpoint=out, checkpoint_every=o.checkpoint_every,
-                           resume=resume, source=describe_source(seq, fmt, sequence), **o.map_overrides())
+                           resume=resume, segment_every=o.segment_every, source=describe_source(seq, fmt, sequence), **o.map_overrides())
         for spec in probes:
             try:
                 run.probe(spec)

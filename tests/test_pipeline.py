@@ -272,6 +272,41 @@ def test_overlapped_stages_give_the_map_of_a_sequential_run():
             assert ma.seen == mb.seen
 
 
+def test_segmenting_every_nth_frame_takes_class_evidence_and_segments_from_those_frames_only(tmp_path, capsys):
+    """With segment_every=3 the segmenter sees frames 0 and 3 of 6, and the map is the one fused by hand with
+    their class evidence and instances and depth and colour alone from the others; the command line takes
+    --segment-every, records it in summary.json and refuses 0 with one error line."""
+    seq = make_scene("board", frames=6, width=160, height=120, seed=3)
+    model = _SlowSegmenter(LIB.k)
+    run = map_sequence(seq, segmenter=model, segment_every=3, voxel_size=0.02)
+    assert len(model.seen) == 2 and len(run.used) == 6
+    ref, by_hand = SemanticMap(LIB, voxel_size=0.02), _SlowSegmenter(LIB.k)
+    for i, f in enumerate(seq.frames):
+        ref.integrate(f.depth, f.color, None if i % 3 else by_hand.predict(f.color), seq.intrinsics, f.pose)
+    same_tables(voxel_table(run.map), voxel_table(ref))
+    assert by_hand.seen == model.seen
+    labelled = map_sequence(seq, segmenter="labels", segment_every=3, voxel_size=0.02)
+    ref = SemanticMap(LIB, voxel_size=0.02)
+    for i, f in enumerate(seq.frames):
+        ref.integrate(f.depth, f.color, None if i % 3 else f.labels, seq.intrinsics, f.pose,
+                      instances=None if i % 3 else f.instances)
+    same_tables(voxel_table(labelled.map), voxel_table(ref))
+    assert len(labelled.map.segments.parent) > 1
+    from scenes import write_sequence
+
+    folder = tmp_path / "seq"
+    write_sequence(seq, folder)
+    out = tmp_path / "out"
+    assert app.main(["process", str(folder), "--out", str(out), "--segmenter", "labels", "--segment-every", "2",
+                     "--no-render"]) == 0
+    assert json.loads((out / "summary.json").read_text())["segment_every"] == 2
+    capsys.readouterr()
+    assert app.main(["process", str(folder), "--out", str(tmp_path / "bad"), "--segment-every", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "error: the segmentation stride (--segment-every" in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread priorities are Linux's")
 def test_reading_runs_below_fusion_and_segmenting_beside_it(monkeypatch):
     """With the labels segmenter the worker only reads frames: it runs READER_NICE steps below the caller,
