@@ -1,6 +1,7 @@
 """Compiled (numba) kernels of the segmenter's steps after the networks: each pixel's top class, the mask
-regions cut by class (``segmentation.regions.class_regions``, also behind ``split_by_class``, once a mask) and
-the averages over them (``average_in_regions``).
+regions cut by class (``segmentation.regions.class_regions``, also behind ``split_by_class``, once a mask), the
+averages over them (``average_in_regions``), and the pixel steps of the masks' guided filter between its box
+filters (``segmentation.refine.ImageGuide.filter``: a room frame's refinement 7.8 -> 5.0 ms, bit for bit).
 
 On a 320x240 room frame (12 classes, 11 masks) these steps took 21 ms of the segmenter's 77 (the two networks
 31) as whole-image array operations, most of it in temporaries the size of the image, several a step and a
@@ -106,4 +107,63 @@ def region_means(probs: np.ndarray, regions: np.ndarray) -> np.ndarray:  # pragm
             r = regions[y, x]
             for c in range(k):
                 out[y, x, c] = means[r, c] if r >= 0 else probs[y, x, c]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def guide_products(p: np.ndarray, planes: np.ndarray, y0: int, x0: int) -> np.ndarray:  # pragma: no cover
+    """(h, w, 4) float32 of p ((h, w), over the image region from row ``y0``, column ``x0``) and of the guide's
+    colours (``planes[0:3]``, ``segmentation.refine.ImageGuide``) times p, interleaved for one 4-channel box
+    filter: the window means of p and of I p."""
+    h, w = p.shape
+    out = np.empty((h, w, 4), np.float32)
+    for y in range(h):
+        for x in range(w):
+            v = p[y, x]
+            out[y, x, 0] = v
+            out[y, x, 1] = planes[0, y0 + y, x0 + x] * v
+            out[y, x, 2] = planes[1, y0 + y, x0 + x] * v
+            out[y, x, 3] = planes[2, y0 + y, x0 + x] * v
+    return out
+
+
+@njit(cache=True, nogil=True)
+def guide_coefficients(means: np.ndarray, planes: np.ndarray, y0: int, x0: int) -> np.ndarray:  # pragma: no cover
+    """(h, w, 4) float32 of each window's a_k (3) and b_k of the guided filter (He et al., TPAMI 2013, eq.
+    14-15) over the region from (``y0``, ``x0``): from ``means`` ((h, w, 4), the window means of p and I p),
+    the guide's means (``planes[3:6]``) and its inverse regularised covariances (``planes[6:12]``); float32
+    operations in the order of the array version, which they equal bit for bit."""
+    h, w = means.shape[0], means.shape[1]
+    out = np.empty((h, w, 4), np.float32)
+    for y in range(h):
+        for x in range(w):
+            v, u = y0 + y, x0 + x
+            m0, m1, m2 = planes[3, v, u], planes[4, v, u], planes[5, v, u]
+            xx, xy, xz = planes[6, v, u], planes[7, v, u], planes[8, v, u]
+            yy, yz, zz = planes[9, v, u], planes[10, v, u], planes[11, v, u]
+            mp = means[y, x, 0]
+            c0 = means[y, x, 1] - m0 * mp
+            c1 = means[y, x, 2] - m1 * mp
+            c2 = means[y, x, 3] - m2 * mp
+            a0 = xx * c0 + xy * c1 + xz * c2
+            a1 = xy * c0 + yy * c1 + yz * c2
+            a2 = xz * c0 + yz * c1 + zz * c2
+            out[y, x, 0] = a0
+            out[y, x, 1] = a1
+            out[y, x, 2] = a2
+            out[y, x, 3] = mp - a0 * m0 - a1 * m1 - a2 * m2
+    return out
+
+
+@njit(cache=True, nogil=True)
+def guided_output(means: np.ndarray, planes: np.ndarray, y0: int, x0: int) -> np.ndarray:  # pragma: no cover
+    """(h, w) float32 q = mean(a)ᵀ I + mean(b) over the region from (``y0``, ``x0``), from ``means`` ((h, w, 4):
+    the window means of a_k and b_k) and the guide's colours (``planes[0:3]``)."""
+    h, w = means.shape[0], means.shape[1]
+    out = np.empty((h, w), np.float32)
+    for y in range(h):
+        for x in range(w):
+            v, u = y0 + y, x0 + x
+            out[y, x] = means[y, x, 0] * planes[0, v, u] + means[y, x, 1] * planes[1, v, u] \
+                + means[y, x, 2] * planes[2, v, u] + means[y, x, 3]
     return out

@@ -11,12 +11,15 @@ upsampled mask's edge is a smooth ramp that ignores the image's edges. The guide
 averages the coefficients of the windows covering each pixel: q_i = mean(a)ᵀ I_i + mean(b). Where the colour
 is flat the output is the smoothed input; where it has an edge, the mask's edge moves onto it. The guide's
 statistics (μ, (Σ + εU)⁻¹) depend on the image only and are computed once an image (``ImageGuide``); each
-mask then costs eight box filters over its box.
+mask then costs two 4-channel box filters over its box (the window means of p and I p, then of a and b) and
+three compiled passes between them.
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
+
+from segmentation import kernels
 
 GUIDE_RADIUS = 3
 """Window radius r (pixels of the image the masks are predicted on)."""
@@ -47,18 +50,19 @@ _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 class ImageGuide:
     """The guide's statistics over one H×W×3 uint8 RGB image: its colours I in [0, 1], their window means μ and
-    the inverses of the regularised window covariances (Σ + εU)⁻¹, each kept as contiguous H×W planes, for
-    ``filter`` to refine any number of masks of that image."""
+    the inverses of the regularised window covariances (Σ + εU)⁻¹, kept as one (12, H, W) float32 array of
+    planes (``planes``: I's 3, μ's 3, the inverses' 6 entries xx, xy, xz, yy, yz, zz), for ``filter`` to refine
+    any number of masks of that image."""
 
     def __init__(self, rgb: np.ndarray, radius: int = GUIDE_RADIUS, eps: float = GUIDE_EPS) -> None:
         self.radius = radius
         image = np.asarray(rgb, dtype=np.float32) * np.float32(1 / 255)
-        self.image = [np.ascontiguousarray(image[..., c]) for c in range(3)]
-        self.mean = [box_mean(c, radius) for c in self.image]
-        cov = [box_mean(self.image[i] * self.image[j], radius) - self.mean[i] * self.mean[j] for i, j in _PAIRS]
+        colour = [np.ascontiguousarray(image[..., c]) for c in range(3)]
+        mean = [box_mean(c, radius) for c in colour]
+        cov = [box_mean(colour[i] * colour[j], radius) - mean[i] * mean[j] for i, j in _PAIRS]
         for d in (0, 3, 5):
             cov[d] += np.float32(eps)
-        self.inverse = inverse_symmetric_3x3(cov)
+        self.planes = np.stack(colour + mean + inverse_symmetric_3x3(cov))
 
     @property
     def margin(self) -> int:
@@ -68,14 +72,10 @@ class ImageGuide:
     def filter(self, p: np.ndarray, rows: slice, cols: slice) -> np.ndarray:
         """The guided filter's output q over the image region ``rows`` x ``cols``, for the input ``p`` (float32)
         given over that region. q is exact at pixels ``margin`` or more inside the region or at the image's
-        border (the region's other edges reflect p, as the image's do)."""
-        r = self.radius
-        image = [c[rows, cols] for c in self.image]
-        mean = [c[rows, cols] for c in self.mean]
-        xx, xy, xz, yy, yz, zz = (c[rows, cols] for c in self.inverse)
-        mp = box_mean(p, r)
-        c0, c1, c2 = (box_mean(image[c] * p, r) - mean[c] * mp for c in range(3))
-        a = (xx * c0 + xy * c1 + xz * c2, xy * c0 + yy * c1 + yz * c2, xz * c0 + yz * c1 + zz * c2)
-        b = mp - a[0] * mean[0] - a[1] * mean[1] - a[2] * mean[2]
-        return (box_mean(a[0], r) * image[0] + box_mean(a[1], r) * image[1] + box_mean(a[2], r) * image[2]
-                + box_mean(b, r))
+        border (the region's other edges reflect p, as the image's do). Two 4-channel box filters (the window
+        means of p and I p, then of a and b) with the pixel steps between them compiled
+        (``segmentation.kernels``; the same float32 operations as the arrays', in their order)."""
+        r, at = self.radius, (rows.start or 0, cols.start or 0)
+        means = box_mean(kernels.guide_products(np.ascontiguousarray(p, dtype=np.float32), self.planes, *at), r)
+        return kernels.guided_output(box_mean(kernels.guide_coefficients(means, self.planes, *at), r),
+                                     self.planes, *at)

@@ -78,3 +78,38 @@ def test_top_class_is_the_first_most_probable_class() -> None:
     probs[0, 1, :4] = [0.1, 0.3, 0.3, 0.3]
     np.testing.assert_array_equal(kernels.top_class(probs), probs.argmax(axis=2))
     assert kernels.top_class(probs)[0, 1] == 1
+
+
+def guided_filter_reference(guide, p: np.ndarray, rows: slice, cols: slice) -> np.ndarray:
+    """``ImageGuide.filter`` by whole-region array operations (eight box filters and the products between
+    them, in float32), from the guide's planes."""
+    from segmentation.refine import box_mean
+
+    r = guide.radius
+    image, mean, (xx, xy, xz, yy, yz, zz) = ([c[rows, cols] for c in guide.planes[s]]
+                                             for s in (slice(0, 3), slice(3, 6), slice(6, 12)))
+    mp = box_mean(p, r)
+    c0, c1, c2 = (box_mean(image[c] * p, r) - mean[c] * mp for c in range(3))
+    a = (xx * c0 + xy * c1 + xz * c2, xy * c0 + yy * c1 + yz * c2, xz * c0 + yz * c1 + zz * c2)
+    b = mp - a[0] * mean[0] - a[1] * mean[1] - a[2] * mean[2]
+    return (box_mean(a[0], r) * image[0] + box_mean(a[1], r) * image[1] + box_mean(a[2], r) * image[2]
+            + box_mean(b, r))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_guided_filter_is_the_array_version_bit_for_bit(seed: int) -> None:
+    """Regions of a random image with an edge (the whole image, ones at its border, ones inside), mask
+    probabilities near 0 and 1 with noise: the compiled steps between the box filters give the array
+    version's float32 results exactly."""
+    from segmentation.refine import ImageGuide
+
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(0, 256, (90, 120, 3)).astype(np.uint8)
+    rgb[:, 60:] //= 3
+    guide = ImageGuide(rgb)
+    for rows, cols in ((slice(0, 90), slice(0, 120)), (slice(0, 40), slice(70, 120)), (slice(13, 77), slice(9, 50))):
+        shape = (rows.stop - rows.start, cols.stop - cols.start)
+        p = ((rng.random(shape) > 0.5) * 0.9 + rng.random(shape) * 0.1).astype(np.float32)
+        got, want = guide.filter(p, rows, cols), guided_filter_reference(guide, p, rows, cols)
+        assert got.dtype == want.dtype == np.float32
+        np.testing.assert_array_equal(got, want)
