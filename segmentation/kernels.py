@@ -167,3 +167,39 @@ def guided_output(means: np.ndarray, planes: np.ndarray, y0: int, x0: int) -> np
             out[y, x] = means[y, x, 0] * planes[0, v, u] + means[y, x, 1] * planes[1, v, u] \
                 + means[y, x, 2] * planes[2, v, u] + means[y, x, 3]
     return out
+
+
+@njit(cache=True, nogil=True)
+def mask_parts(mask: np.ndarray, top: np.ndarray, y0: int, y1: int, x0: int, x1: int, k: int,
+               share: float) -> tuple[np.ndarray, int]:  # pragma: no cover - compiled
+    """One mask cut by class (``segmentation.regions.split_by_class``): ``class_regions`` of the mask's box
+    (rows ``y0:y1``, columns ``x0:x1`` of the H×W bool ``mask`` and int64 ``top``) as one region, read in
+    place. Returns the box's int32 part indices (-1 outside the mask) and how many parts there are."""
+    counts = np.zeros(k, np.int64)
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if mask[y, x]:
+                counts[top[y, x]] += 1
+    dominant, total = 0, 0
+    for c in range(k):
+        total += counts[c]
+        if counts[c] > counts[dominant]:
+            dominant = c
+    target = np.empty(k, np.int64)
+    for c in range(k):
+        target[c] = c if (c == dominant or counts[c] >= share * total) else dominant
+    index = np.full(k, -1, np.int64)
+    for c in range(k):
+        if counts[c] > 0:
+            index[target[c]] = 0
+    n = 0
+    for c in range(k):
+        if index[c] == 0:
+            index[c] = n
+            n += 1
+    out = np.full((y1 - y0, x1 - x0), -1, np.int32)
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if mask[y, x]:
+                out[y - y0, x - x0] = index[target[top[y, x]]]
+    return out, n

@@ -48,13 +48,14 @@ def split_by_class(instances: Instances, top: np.ndarray, k: int, share: float =
     the mask's), the mask's other pixels join its dominant class. A mask over a wooden table top and the
     flooring around it is two objects to the classifier; on the choosing scenes (``random-room:70001-70006``,
     ``random:7001-7004``, 8 frames each) objects matched at IoU 0.7 went from 403 to 421 of 465 (416 at a
-    share of 0.25). A mask that is cut gives way to its parts, largest first, in its place."""
+    share of 0.25). A mask that is cut gives way to its parts, largest first, in its place (compiled, a mask
+    read in place: ``segmentation.kernels.mask_parts``)."""
+    top = np.asarray(top, dtype=np.int64)
     boxes, scores, masks = [], [], []
     h, w = instances.masks.shape[1:] if len(instances) else top.shape
     for i, (rows, cols) in enumerate(box_slices(instances.boxes, h, w)):
-        parts = class_regions(np.where(instances.masks[i, rows, cols], 0, -1).astype(np.int32), top[rows, cols],
-                              k, share)
-        n = int(parts.max(initial=-1)) + 1
+        parts, n = kernels.mask_parts(instances.masks[i], top, rows.start, rows.stop, cols.start, cols.stop, k,
+                                      float(share))
         if n <= 1:
             boxes.append(instances.boxes[i])
             scores.append(instances.scores[i])

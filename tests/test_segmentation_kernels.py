@@ -113,3 +113,23 @@ def test_compiled_guided_filter_is_the_array_version_bit_for_bit(seed: int) -> N
         got, want = guide.filter(p, rows, cols), guided_filter_reference(guide, p, rows, cols)
         assert got.dtype == want.dtype == np.float32
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_masks_cut_in_place_is_class_regions_of_its_box(seed: int) -> None:
+    """``kernels.mask_parts`` (what ``split_by_class`` cuts each mask with) gives ``class_regions`` of the
+    mask's box taken as one region, and the number of parts; an empty box gives none."""
+    rng = np.random.default_rng(seed)
+    h, w, k = 40, 50, 6
+    top = rng.choice(k, size=(h, w), p=[0.6, 0.2, 0.1, 0.05, 0.04, 0.01])
+    mask = rng.random((h, w)) < 0.7
+    for y0, y1, x0, x1 in ((0, h, 0, w), (5, 31, 12, 44), (7, 7, 3, 9)):
+        for share in (0.03, 0.1, 0.3):
+            parts, n = kernels.mask_parts(mask, top, y0, y1, x0, x1, k, share)
+            want = class_regions_reference(np.where(mask[y0:y1, x0:x1], 0, -1), top[y0:y1, x0:x1], k, share)
+            np.testing.assert_array_equal(parts, want)
+            assert n == int(want.max(initial=-1)) + 1
+    exact = np.zeros((1, 10), np.int64)
+    exact[0, 3] = 1  # a class holding exactly the share keeps its part
+    parts, n = kernels.mask_parts(np.ones((1, 10), bool), exact, 0, 1, 0, 10, 2, 0.1)
+    assert n == 2 and parts[0, 3] == 1 and (np.delete(parts[0], 3) == 0).all()
