@@ -1,7 +1,9 @@
 """Compiled (numba) kernels of the segmenter's steps after the networks: each pixel's top class, the mask
 regions cut by class (``segmentation.regions.class_regions``, also behind ``split_by_class``, once a mask), the
-averages over them (``average_in_regions``), and the pixel steps of the masks' guided filter between its box
-filters (``segmentation.refine.ImageGuide.filter``: a room frame's refinement 7.8 -> 5.0 ms, bit for bit).
+averages over them (``average_in_regions``), the pixel steps of the masks' guided filter between its box
+filters (``segmentation.refine.ImageGuide.filter``: a room frame's refinement 7.8 -> 5.0 ms, bit for bit), each
+mask's cut by class in place (``mask_parts``) and the classifier's normalised input (``normalised_planes``:
+1.45 -> 0.26 ms a frame, bit for bit).
 
 On a 320x240 room frame (12 classes, 11 masks) these steps took 21 ms of the segmenter's 77 (the two networks
 31) as whole-image array operations, most of it in temporaries the size of the image, several a step and a
@@ -203,3 +205,17 @@ def mask_parts(mask: np.ndarray, top: np.ndarray, y0: int, y1: int, x0: int, x1:
             if mask[y, x]:
                 out[y - y0, x - x0] = index[target[top[y, x]]]
     return out, n
+
+
+@njit(cache=True, nogil=True)
+def normalised_planes(rgb: np.ndarray, scale: np.float32, mean: np.ndarray, std: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """(1, 3, H, W) float32 network input from an H×W×3 uint8 image: (value · ``scale`` − ``mean``[c]) /
+    ``std``[c] per channel, in float32 in that order (the array steps' results bit for bit), one pass."""
+    h, w = rgb.shape[0], rgb.shape[1]
+    out = np.empty((1, 3, h, w), np.float32)
+    for c in range(3):
+        m, s = mean[c], std[c]
+        for y in range(h):
+            for x in range(w):
+                out[0, c, y, x] = (np.float32(rgb[y, x, c]) * scale - m) / s
+    return out

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from inference.errors import InputError
+from segmentation import kernels
 from segmentation.onnx_model import class_names, dims, open_session
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -28,8 +29,7 @@ def pixel_values(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
     """An H×W×3 uint8 RGB image as the normalised [1, 3, height, width] float32 input."""
     img = rgb if rgb.shape[:2] == (height, width) else cv2.resize(rgb, (width, height),
                                                                  interpolation=cv2.INTER_LINEAR)
-    x = (img.astype(np.float32) * np.float32(1 / 255) - IMAGENET_MEAN) / IMAGENET_STD
-    return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
+    return kernels.normalised_planes(np.ascontiguousarray(img), np.float32(1 / 255), IMAGENET_MEAN, IMAGENET_STD)
 
 
 def softmax(x: np.ndarray, axis: int = 0) -> np.ndarray:

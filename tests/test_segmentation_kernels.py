@@ -133,3 +133,15 @@ def test_a_masks_cut_in_place_is_class_regions_of_its_box(seed: int) -> None:
     exact[0, 3] = 1  # a class holding exactly the share keeps its part
     parts, n = kernels.mask_parts(np.ones((1, 10), bool), exact, 0, 1, 0, 10, 2, 0.1)
     assert n == 2 and parts[0, 3] == 1 and (np.delete(parts[0], 3) == 0).all()
+
+
+def test_the_classifiers_input_is_the_array_steps_normalisation_bit_for_bit() -> None:
+    """``segformer.pixel_values`` (compiled: ``kernels.normalised_planes``) equals the array steps, (x / 255 -
+    mean) / std in float32 then channels first, for every value of a random image."""
+    from segmentation.segformer import IMAGENET_MEAN, IMAGENET_STD, pixel_values
+
+    rgb = np.random.default_rng(5).integers(0, 256, (31, 47, 3)).astype(np.uint8)
+    want = ((rgb.astype(np.float32) * np.float32(1 / 255) - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)[None]
+    got = pixel_values(rgb, 31, 47)
+    assert got.dtype == np.float32 and got.shape == (1, 3, 31, 47)
+    np.testing.assert_array_equal(got, want)
