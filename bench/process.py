@@ -2,8 +2,9 @@
 process` command per segmenter (``none``: depth and colour alone; ``labels``; ``onnx``, the bundled models),
 each a fresh process (start-up, numba's cached kernels and export included), all in one run, and ``none`` once
 more with Open3D's own integrate (``TOUCHMAP_TSDF=open3d``), the peer: fusion ratios against it; ``onnx``
-once more segmenting every second frame (``--segment-every 2``); the five commands in turns, ``ROUNDS`` times; peak memory of each command (its own ``VmHWM``, see ``bench.peak``). And
-tracking accuracy without poses."""
+once more segmenting every second frame (``--segment-every 2``); the five commands in turns, ``ROUNDS``
+times; peak memory of each command (its own ``VmHWM``, see ``bench.peak``). And tracking accuracy without
+poses."""
 from __future__ import annotations
 
 import json

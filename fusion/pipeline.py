@@ -234,7 +234,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     tracked = not has_poses(seq)
     base = MapSettings.with_overrides(settings, overrides)
     decoded: dict[int, Any] = {}
-    smap = SemanticMap(library, preset, base, device=device, block_count=presize(seq, base, tracked, decoded, device))
+    smap = SemanticMap(library, preset, base, device=device,
+                       block_count=presize(seq, base, tracked, decoded, device))
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
                  source=dict(source or {"path": seq.name or None, "format": None}),
                  segment_every=int(segment_every))
@@ -412,9 +413,9 @@ def _read(run: MapRun, i: int, decoded: dict[int, Any]) -> Read:
 def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded: dict[int, Any],
              read: Future | None = None) -> Prepared:
     """Frame ``i`` read (by ``_read``, here or in the ``read`` future), checked and segmented (when it falls
-    on ``run.segment_every``'s stride; labels for scoring either way); touches nothing
-    of ``run`` but reads its settings, so it can run in a worker thread while the previous frame is fused
-    (onnxruntime, OpenCV and Open3D release the GIL)."""
+    on ``run.segment_every``'s stride; labels for scoring either way); touches nothing of ``run`` but reads
+    its settings, so it can run in a worker thread while the previous frame is fused (onnxruntime, OpenCV and
+    Open3D release the GIL)."""
     r = read.result() if read is not None else _read(run, i, decoded)
     if r.reason:
         return Prepared(i, r.frame, r.reason, None, None, None, r.io, 0.0)

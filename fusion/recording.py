@@ -40,10 +40,10 @@ class RecordingOptions:
     the guided filter (``segmentation.refine``); ``inference_size`` "WxH" or "native", the size images
     are segmented at (None: the bundled models' 320x240, your own models' native size); ``segment_every``
     n segments frames 0, n, 2n, ... only (class evidence and segments; depth and colour from every frame);
-    ``voxel_size`` and ``depth_max`` in metres (None:
-    ``MapSettings``' defaults); ``preset``; ``library`` a material library JSON (None: the shipped one);
-    ``device`` Open3D's; ``threads`` onnxruntime threads per model; ``checkpoint_every`` frames between checkpoints (0: never);
-    ``render`` whether to write render.png; ``probes`` a probes.json to apply after fusion.
+    ``voxel_size`` and ``depth_max`` in metres (None: ``MapSettings``' defaults); ``preset``; ``library`` a
+    material library JSON (None: the shipped one); ``device`` Open3D's; ``threads`` onnxruntime threads per
+    model; ``checkpoint_every`` frames between checkpoints (0: never); ``render`` whether to write render.png;
+    ``probes`` a probes.json to apply after fusion.
     """
 
     format: str = "auto"
@@ -162,7 +162,8 @@ def map_recording(seq: str | Path, out: str | Path, options: RecordingOptions | 
     try:
         run = map_sequence(sequence, segmenter=segmenter, library=library, preset=o.preset, device=o.device,
                            threads=o.threads, progress=progress, checkpoint=out, checkpoint_every=o.checkpoint_every,
-                           resume=resume, segment_every=o.segment_every, source=describe_source(seq, fmt, sequence), **o.map_overrides())
+                           resume=resume, segment_every=o.segment_every, source=describe_source(seq, fmt, sequence),
+                           **o.map_overrides())
         for spec in probes:
             try:
                 run.probe(spec)

@@ -72,8 +72,8 @@ def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, A
     """Initial block capacity for mapping ``seq`` (a ``scenes.Sequence``) into a map on ``device``: from
     ``SAMPLES`` frames spread over it when its poses are known (room for a frame's blocks only where Open3D's
     own integrate fuses them), else from its first frame, its blocks and the frame's, times ``TRACKED_ROOM``;
-    frames that cannot be decoded are left out. The frames it decoded are put into ``decoded`` (index -> frame), when given, so
-    that mapping need not decode them again (a synthetic frame is rendered anew at each read: 0.5 s at
+    frames that cannot be decoded are left out. The frames it decoded are put into ``decoded`` (index ->
+    frame), when given, so that mapping need not decode them again (a synthetic frame is rendered anew at each read: 0.5 s at
     640x480)."""
     from scenes import FrameError
 

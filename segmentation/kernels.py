@@ -208,7 +208,8 @@ def mask_parts(mask: np.ndarray, top: np.ndarray, y0: int, y1: int, x0: int, x1:
 
 
 @njit(cache=True, nogil=True)
-def normalised_planes(rgb: np.ndarray, scale: np.float32, mean: np.ndarray, std: np.ndarray) -> np.ndarray:  # pragma: no cover
+def normalised_planes(rgb: np.ndarray, scale: np.float32, mean: np.ndarray,
+                      std: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """(1, 3, H, W) float32 network input from an H×W×3 uint8 image: (value · ``scale`` − ``mean``[c]) /
     ``std``[c] per channel, in float32 in that order (the array steps' results bit for bit), one pass."""
     h, w = rgb.shape[0], rgb.shape[1]
