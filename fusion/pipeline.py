@@ -374,10 +374,9 @@ def _resume_tracker(run: MapRun, tracker: Tracker) -> None:
 
 
 class Read(NamedTuple):
-    """Frame ``index`` read and checked: ``frame`` (None if it could not be read), ``reason`` it is skipped
-    (or None), and the seconds it took."""
+    """A frame read and checked: ``frame`` (None if it could not be read), ``reason`` it is skipped (or None),
+    and the seconds it took."""
 
-    index: int
     frame: Any
     reason: str | None
     io: float
@@ -406,8 +405,8 @@ def _read(run: MapRun, i: int, decoded: dict[int, Any]) -> Read:
     try:
         frame = decoded.pop(i) if i in decoded else run.sequence.frames[i]
     except FrameError as e:
-        return Read(i, None, str(e), time.perf_counter() - t0)
-    return Read(i, frame, frame_fault(frame, run.map.settings.depth_max), time.perf_counter() - t0)
+        return Read(None, str(e), time.perf_counter() - t0)
+    return Read(frame, frame_fault(frame, run.map.settings.depth_max), time.perf_counter() - t0)
 
 
 def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded: dict[int, Any],

@@ -33,25 +33,14 @@ def top_class(probs: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True, nogil=True)
-def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float) -> np.ndarray:  # pragma: no cover
-    """``segmentation.regions.class_regions``: H×W int32 ``regions`` (-1 = none) split by the per-pixel top
-    class ``top``; new regions are numbered by (region, class) in order."""
-    h, w = regions.shape
-    n = 0
-    for y in range(h):
-        for x in range(w):
-            n = max(n, regions[y, x] + 1)
-    out = np.full((h, w), -1, np.int32)
-    if n == 0:
-        return out
-    counts = np.zeros((n, k), np.int64)
-    for y in range(h):
-        for x in range(w):
-            r = regions[y, x]
-            if r >= 0:
-                counts[r, top[y, x]] += 1
-    target = np.empty((n, k), np.int64)  # the class each (region, class) joins
+@njit(cache=True, nogil=True, inline="always")
+def _parts_of(counts: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray, int]:  # pragma: no cover
+    """The rule of ``class_regions`` from each region's (n, k) class ``counts``: (the class each (region,
+    class) joins: itself where it holds at least ``share`` of its region or is the region's dominant class
+    (the first of equal counts), else the dominant one; each (region, class) kept's part index, numbered by
+    (region, class) in order, -1 where none; how many parts)."""
+    n, k = counts.shape
+    target = np.empty((n, k), np.int64)
     for r in range(n):
         dominant, total = 0, 0
         for c in range(k):
@@ -71,6 +60,28 @@ def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float) ->
             if index[r, c] == 0:
                 index[r, c] = m
                 m += 1
+    return target, index, m
+
+
+@njit(cache=True, nogil=True)
+def class_regions(regions: np.ndarray, top: np.ndarray, k: int, share: float) -> np.ndarray:  # pragma: no cover
+    """``segmentation.regions.class_regions``: H×W int32 ``regions`` (-1 = none) split by the per-pixel top
+    class ``top``; new regions are numbered by (region, class) in order."""
+    h, w = regions.shape
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            n = max(n, regions[y, x] + 1)
+    out = np.full((h, w), -1, np.int32)
+    if n == 0:
+        return out
+    counts = np.zeros((n, k), np.int64)
+    for y in range(h):
+        for x in range(w):
+            r = regions[y, x]
+            if r >= 0:
+                counts[r, top[y, x]] += 1
+    target, index, _ = _parts_of(counts, share)
     for y in range(h):
         for x in range(w):
             r = regions[y, x]
@@ -177,33 +188,17 @@ def mask_parts(mask: np.ndarray, top: np.ndarray, y0: int, y1: int, x0: int, x1:
     """One mask cut by class (``segmentation.regions.split_by_class``): ``class_regions`` of the mask's box
     (rows ``y0:y1``, columns ``x0:x1`` of the H×W bool ``mask`` and int64 ``top``) as one region, read in
     place. Returns the box's int32 part indices (-1 outside the mask) and how many parts there are."""
-    counts = np.zeros(k, np.int64)
+    counts = np.zeros((1, k), np.int64)
     for y in range(y0, y1):
         for x in range(x0, x1):
             if mask[y, x]:
-                counts[top[y, x]] += 1
-    dominant, total = 0, 0
-    for c in range(k):
-        total += counts[c]
-        if counts[c] > counts[dominant]:
-            dominant = c
-    target = np.empty(k, np.int64)
-    for c in range(k):
-        target[c] = c if (c == dominant or counts[c] >= share * total) else dominant
-    index = np.full(k, -1, np.int64)
-    for c in range(k):
-        if counts[c] > 0:
-            index[target[c]] = 0
-    n = 0
-    for c in range(k):
-        if index[c] == 0:
-            index[c] = n
-            n += 1
+                counts[0, top[y, x]] += 1
+    target, index, n = _parts_of(counts, share)
     out = np.full((y1 - y0, x1 - x0), -1, np.int32)
     for y in range(y0, y1):
         for x in range(x0, x1):
             if mask[y, x]:
-                out[y - y0, x - x0] = index[target[top[y, x]]]
+                out[y - y0, x - x0] = index[0, target[0, top[y, x]]]
     return out, n
 
 
