@@ -54,7 +54,9 @@ BETA_FLOOR = float(np.finfo(np.float32).tiny)
 """Smallest stored Dirichlet parameter (float32's smallest normal number)."""
 
 
-def _device(device: str | o3c.Device) -> o3c.Device:
+def parse_device(device: str | o3c.Device) -> o3c.Device:
+    """An Open3D device from "CPU:0" / "CUDA:0" (or a device); ``InputError`` for anything else or a CUDA
+    device this machine lacks."""
     if isinstance(device, o3c.Device):
         return device
     if not isinstance(device, str):
@@ -96,7 +98,7 @@ class SemanticMap:
         block_count = DEFAULT_BLOCK_COUNT if block_count is None else block_count
         if isinstance(block_count, bool) or not isinstance(block_count, int) or block_count < 1:
             raise InputError(f"block_count must be a positive integer, got {block_count!r}")
-        self.device = _device(device)
+        self.device = parse_device(device)
         self.k = library.k
         self.initial_beta = self.preset.initial_beta(self.k).astype(np.float32)
         if not np.all(self.initial_beta > 0):

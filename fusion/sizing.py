@@ -23,7 +23,7 @@ import numpy as np
 
 import open3d.core as o3c
 
-from fusion.grid import DEFAULT_BLOCK_COUNT
+from fusion.grid import DEFAULT_BLOCK_COUNT, parse_device
 from fusion.integrate import compiled_tsdf
 from fusion.settings import MapSettings
 
@@ -68,7 +68,7 @@ def _packed(blocks: np.ndarray) -> np.ndarray:
 
 
 def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, Any] | None = None,
-            device: str = "CPU:0") -> int:
+            device: str | o3c.Device = "CPU:0") -> int:
     """Initial block capacity for mapping ``seq`` (a ``scenes.Sequence``) into a map on ``device``: from
     ``SAMPLES`` frames spread over it when its poses are known (room for a frame's blocks only where Open3D's
     own integrate fuses them), else from its first frame, its blocks and the frame's, times ``TRACKED_ROOM``;
@@ -88,7 +88,7 @@ def presize(seq: Any, settings: MapSettings, tracked: bool, decoded: dict[int, A
         views.append((f.depth, np.eye(4) if tracked else f.pose))
         if decoded is not None:
             decoded[int(i)] = f
-    frame_room = tracked or not compiled_tsdf(o3c.Device(device).get_type() == o3c.Device.DeviceType.CPU)
+    frame_room = tracked or not compiled_tsdf(parse_device(device).get_type() == o3c.Device.DeviceType.CPU)
     estimate = estimate_block_count(views, seq.intrinsics.matrix(), settings.voxel_size,
                                     settings.block_resolution, settings.depth_max, settings.sdf_trunc,
                                     frame_room=frame_room)

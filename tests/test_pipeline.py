@@ -408,3 +408,17 @@ def test_openblas_runs_one_thread_while_a_map_is_made_and_exported_and_is_restor
     f = seq.frames[0]
     SemanticMap(LIB, voxel_size=0.02).integrate(f.depth, f.color, f.labels, seq.intrinsics, f.pose)
     assert seen[-1] == [1] * len(before) and blas_threads() == before  # a map fused frame by frame, too
+
+
+def test_an_unknown_device_is_one_error_line_before_anything_is_made(tmp_path, capsys):
+    """``--device foo`` (a map's device is read when the grid is sized, before the map is made) is one
+    ``error:`` line naming the form it wants, exit 2, no traceback, no output folder."""
+    from scenes import write_sequence
+
+    folder = tmp_path / "seq"
+    write_sequence(make_scene("cone", frames=2, width=80, height=60), folder)
+    assert app.main(["process", str(folder), "--out", str(tmp_path / "out"), "--segmenter", "none",
+                     "--device", "foo"]) == 2
+    err = capsys.readouterr().err
+    assert "error: device must look like 'CPU:0' or 'CUDA:0', got 'foo'" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
