@@ -20,6 +20,7 @@ from transformers import SegformerForSemanticSegmentation
 from segmentation.onnx_model import CLASS_NAMES_KEY
 from segmentation.segformer import INPUT_NAME, OUTPUT_NAME
 from segmentation.training.mask_model import MaskNet
+from segmentation.training.fold_head import fold_decode_head
 from segmentation.training.onnx_export import Logits, to_onnx
 from segmentation.training.train_segformer import segformer_config
 
@@ -38,12 +39,13 @@ def export_masks(checkpoint: Path, out: Path) -> float:
 
 
 def export_segformer(checkpoint: Path, out: Path) -> float:
-    """The SegFormer checkpoint as a SegFormer-layout ONNX file with its class names."""
+    """The SegFormer checkpoint as a SegFormer-layout ONNX file with its class names, its decode head folded
+    (``fold_head``)."""
     ckpt = torch.load(checkpoint, map_location="cpu")
     model = SegformerForSemanticSegmentation(segformer_config(ckpt["class_names"]))
     model.load_state_dict(ckpt["state_dict"])
     return to_onnx(Logits(model), torch.zeros(1, 3, *SEGFORMER_HW), out, INPUT_NAME, [OUTPUT_NAME],
-                   {CLASS_NAMES_KEY: json.dumps(ckpt["class_names"])})
+                   {CLASS_NAMES_KEY: json.dumps(ckpt["class_names"])}, transform=fold_decode_head)
 
 
 def main(argv: list[str] | None = None) -> None:

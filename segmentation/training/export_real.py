@@ -12,9 +12,10 @@ pull Open3D)::
         --out segformer-dms.onnx
 
 A Hugging Face SegFormer fine-tuned on DMS (a directory or hub id that ``from_pretrained`` loads, offline if
-you have it locally) is exported with dynamic height and width, checked against PyTorch on an input of another
-size, and gets its ``id2label`` names (DMS names become DMS shortnames) in the model metadata, so that the label
-map comes from the names (``segmentation/dms.py`` holds the DMS-to-library table). A checkpoint whose
+you have it locally) is exported with dynamic height and width and its decode head folded (``fold_head``: the
+same logits without the head's 1x1 convolution over the concatenated stages), checked against PyTorch on an
+input of another size, and gets its ``id2label`` names (DMS names become DMS shortnames) in the model metadata,
+so that the label map comes from the names (``segmentation/dms.py`` holds the DMS-to-library table). A checkpoint whose
 ``id2label`` holds only placeholders (``LABEL_0``, ...) is exported without names: run it with
 ``--label-map dms`` (its outputs are the 57 DMS label values) or ``--label-map FILE``.
 
@@ -44,6 +45,7 @@ from segmentation.dms import dms_shortname
 from segmentation.fastsam import FastSAM
 from segmentation.onnx_model import CLASS_NAMES_KEY
 from segmentation.segformer import INPUT_NAME, OUTPUT_NAME, SegFormer
+from segmentation.training.fold_head import fold_decode_head
 from segmentation.training.onnx_export import OPSET, Logits, to_onnx
 
 TRACE_HW = (512, 512)
@@ -71,14 +73,15 @@ def segformer_class_names(id2label: dict[int, str], n: int) -> list[str] | None:
 
 def export_segformer(checkpoint: str, out: Path) -> tuple[list[str] | None, float]:
     """A SegformerForSemanticSegmentation checkpoint to ONNX (``pixel_values`` -> ``logits``, dynamic height and
-    width): its class names (or None) and the largest |onnxruntime - PyTorch| logit difference at ``CHECK_HW``."""
+    width; the decode head folded, ``fold_head``): its class names (or None) and the largest |onnxruntime -
+    PyTorch| logit difference at ``CHECK_HW``."""
     model = Logits(SegformerForSemanticSegmentation.from_pretrained(checkpoint)).eval()
     config = model.model.config
     names = segformer_class_names(config.id2label, config.num_labels)
     diff = to_onnx(model, torch.zeros(1, 3, *TRACE_HW), out, INPUT_NAME, [OUTPUT_NAME],
                    {} if names is None else {CLASS_NAMES_KEY: json.dumps(names)},
                    dynamic_axes={INPUT_NAME: {2: "height", 3: "width"}, OUTPUT_NAME: {2: "h4", 3: "w4"}},
-                   check=torch.rand(1, 3, *CHECK_HW))
+                   check=torch.rand(1, 3, *CHECK_HW), transform=fold_decode_head)
     SegFormer(out)  # the layout this package runs, or an InputError saying what differs
     return names, diff
 

@@ -5,6 +5,7 @@ so that ``export_real.py`` runs in an environment that holds just the export too
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -30,16 +31,20 @@ class Logits(nn.Module):
 
 def to_onnx(module: nn.Module, example: torch.Tensor, path: Path, input_name: str, output_names: list[str],
             metadata: dict[str, str], dynamic_axes: dict[str, dict[int, str]] | None = None,
-            check: torch.Tensor | None = None) -> float:
-    """Export ``module`` (traced on ``example``), store ``metadata`` in the file, and return the largest
-    difference between onnxruntime's and PyTorch's outputs on ``check`` (default: random input shaped like
-    ``example``; give another shape to check ``dynamic_axes``)."""
+            check: torch.Tensor | None = None,
+            transform: Callable[[onnx.ModelProto], object] | None = None) -> float:
+    """Export ``module`` (traced on ``example``), rewrite the graph in place by ``transform`` if given (e.g.
+    ``fold_head.fold_decode_head``), store ``metadata`` in the file, and return the largest difference between
+    onnxruntime's and PyTorch's outputs on ``check`` (default: random input shaped like ``example``; give
+    another shape to check ``dynamic_axes``)."""
     module.eval()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.onnx.export(module, (example,), str(path), input_names=[input_name], output_names=output_names,
                       opset_version=OPSET, dynamo=False, dynamic_axes=dynamic_axes)
     model = onnx.load(str(path))
+    if transform is not None:
+        transform(model)
     for key, value in metadata.items():
         model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
     onnx.checker.check_model(model)
