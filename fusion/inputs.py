@@ -130,9 +130,12 @@ def as_instances(instances: Any, camera: Camera) -> np.ndarray | None:
 
 
 def as_semantics(semantics: Any, camera: Camera, k: int) -> Semantics | None:
-    """None (geometry only), an (H, W) integer label image (255 = unknown) or an (H, W, k) probability map.
+    """None (geometry only), an (H, W) integer label image (255 = unknown) or an (h, w, k) probability map.
 
-    Probability rows need not sum to 1 (they are normalised per pixel); rows of zeros carry no evidence.
+    Probability rows need not sum to 1 (they are normalised per pixel); rows of zeros carry no evidence. A
+    map of another size than the image's (a segmenter's inference size) is read at the pixel holding each
+    image pixel's centre (``fusion.integrate.covering_pixels``): the map integrates as its nearest upsampling
+    to the image would, without making it.
     """
     if semantics is None:
         return None
@@ -154,8 +157,9 @@ def as_semantics(semantics: Any, camera: Camera, k: int) -> Semantics | None:
                              f"{UNKNOWN_LABEL} (unknown); found {int(bad[0])}")
         return Semantics(s.astype(np.uint8, copy=False), None)
     if s.ndim == 3:
-        if s.shape != hw + (k,):
-            raise InputError(f"semantics: expected a probability map of shape {hw + (k,)}, got {s.shape}")
+        if s.shape[2] != k or not min(s.shape[:2]):
+            raise InputError(f"semantics: expected a probability map of shape (h, w, {k}) (the image's size "
+                             f"{hw} or any other), got {s.shape}")
         if s.dtype.kind != "f":
             raise InputError(f"semantics: a probability map must be float, got {s.dtype}")
         p = s.astype(np.float32, copy=False)

@@ -227,9 +227,12 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
     pixels = np.flatnonzero(valid)
     lattice = _lattice(tuple(cam.K[[0, 1, 0, 1], [0, 1, 2, 2]]), cam.width, *valid.shape, stride, ou, ov)
     at = np.take(lattice.image_index, pixels)
+    evidence_at = at  # the samples' pixels in the class evidence's image
+    if sem.probs is not None and sem.probs.shape[:2] != depth.shape:
+        evidence_at = np.take(covering_pixels(cam.width, cam.height, sem.probs.shape[1], sem.probs.shape[0]), at)
     probs = None
     if sem.probs is not None and not _compiled(smap):
-        probs = np.take(sem.probs.reshape(-1, smap.k), at, axis=0)
+        probs = np.take(sem.probs.reshape(-1, smap.k), evidence_at, axis=0)
         total = row_sums(probs)
         if not (total > 0).all():
             keep = total > 0
@@ -246,7 +249,7 @@ def integrate_semantics(smap: "SemanticMap", depth: np.ndarray, sem: Semantics, 
                        _label_bits(smap.k) if sem.labels is not None and not compiled else 0, compiled)
     inst = None if instances is None else np.take(instances.reshape(-1), at)
     if compiled:
-        return semantic_update_compiled(smap, flat, blocks, sem, at, probs, inst)
+        return semantic_update_compiled(smap, flat, blocks, sem, evidence_at, probs, inst)
     return semantic_update_numpy(smap, flat, blocks, sem, at, probs,
                                  np.tile(inst, 2 * m + 1) if inst is not None and m else inst)
 
@@ -285,8 +288,8 @@ def semantic_update_compiled(smap: "SemanticMap", flat: np.ndarray, blocks: Fram
                              at: np.ndarray, probs: np.ndarray | None,
                              instances: np.ndarray | None) -> tuple[int, int]:
     """``semantic_update_numpy`` by the compiled kernels of ``fusion.kernels``, in place in the grid's memory
-    (CPU maps): probability rows are read straight from the image (``probs`` unused: pass None), and
-    ``instances`` are per pixel (not tiled over the band)."""
+    (CPU maps): probability rows are read straight from the image, at the samples' pixels ``at`` in it
+    (``probs`` unused: pass None), and ``instances`` are per pixel (not tiled over the band)."""
     from fusion.grid import BETA_FLOOR
 
     r3 = smap.voxels_per_block
@@ -356,6 +359,18 @@ class Lattice(NamedTuple):
     ray_x: np.ndarray
     ray_y: np.ndarray
     image_index: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def covering_pixels(width: int, height: int, w: int, h: int) -> np.ndarray:
+    """For each pixel of a ``width`` x ``height`` image (flat), the flat index of the pixel of a ``w`` x ``h``
+    image of the same view that holds its centre: column floor((x + 1/2) w / width), row likewise (OpenCV's
+    ``INTER_NEAREST_EXACT`` resize of the w x h image reads the same pixels). Cached and read-only."""
+    cols = np.minimum(np.floor((np.arange(width) + 0.5) * (w / width)).astype(np.int64), w - 1)
+    rows = np.minimum(np.floor((np.arange(height) + 0.5) * (h / height)).astype(np.int64), h - 1)
+    table = (rows[:, None] * w + cols).reshape(-1)
+    table.flags.writeable = False
+    return table
 
 
 @functools.lru_cache(maxsize=64)

@@ -425,7 +425,7 @@ def _prepare(run: MapRun, i: int, model: Any, remap: np.ndarray | None, decoded:
         semantics = None
     elif callable(getattr(model, "predict_parts", None)):
         parts = model.predict_parts(frame.color)
-        semantics, instances = parts.probs, parts.instance_image()
+        semantics, instances = parts.computed_probs, parts.instance_image()
     elif model is not None:
         semantics = model.predict(frame.color)
     elif run.segmenter == "labels":

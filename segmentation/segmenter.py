@@ -29,8 +29,9 @@ class SegmentationParts:
     probabilities alone (H×W×k, through the label map) and the fused result (H×W×k, averaged within masks).
     Computed at the segmenter's inference size and given at ``size`` (the image's width, height): each part
     is upsampled when first asked for (probabilities bilinearly with pixel centres aligned, a blend of
-    distributions that still sums to 1; masks and the instance image to the nearest pixel; boxes scaled), so
-    mapping, which asks for ``probs`` and ``instance_image`` only, pays for those two."""
+    distributions that still sums to 1; masks and the instance image to the nearest pixel; boxes scaled).
+    Mapping asks for ``computed_probs`` (not upsampled: the map reads the pixel that holds each image pixel's
+    centre) and ``instance_image`` only."""
 
     def __init__(self, instances: Instances, class_probs: np.ndarray, probs: np.ndarray,
                  size: tuple[int, int] | None = None) -> None:
@@ -49,6 +50,11 @@ class SegmentationParts:
                  .astype(bool) if len(inst) else np.zeros((0, h, w), dtype=bool))
         sw, sh = w / inst.masks.shape[2], h / inst.masks.shape[1]
         return Instances((inst.boxes * np.array([sw, sh, sw, sh])).astype(inst.boxes.dtype), inst.scores, masks)
+
+    @property
+    def computed_probs(self) -> np.ndarray:
+        """The fused probabilities at the size they were computed at (the inference size), h×w×k."""
+        return self._computed[2]
 
     @cached_property
     def class_probs(self) -> np.ndarray:

@@ -75,6 +75,28 @@ def test_the_compiled_update_does_not_depend_on_how_many_threads_share_a_frame(m
         np.testing.assert_array_equal(maps[0][name], maps[1][name])
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+@pytest.mark.parametrize("size", [(W // 2, H // 2), (31, 23)], ids=["half", "odd"])
+def test_a_probability_map_of_another_size_integrates_as_its_nearest_upsampling(monkeypatch, compiled, size):
+    """A segmenter's probabilities at its inference size are read at the pixel that holds each image pixel's
+    centre: the map is the one their upsampling by OpenCV's exact nearest resize gives, bit for bit."""
+    import cv2
+
+    monkeypatch.setattr(integrate, "COMPILED", compiled)
+    maps = []
+    for upsample in (False, True):
+        m = SemanticMap(LIB, voxel_size=0.01)
+        for depth, color, _, probs, instances, T in random_frames(7, n=3):
+            coarse = np.ascontiguousarray(probs[:size[1], :size[0]])
+            given = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_NEAREST_EXACT) if upsample else coarse
+            m.integrate(depth, color, given, K, T, instances=instances)
+        maps.append(voxel_table(m))
+    np.testing.assert_array_equal(maps[0]["voxels"], maps[1]["voxels"])
+    assert (maps[0]["beta"][:, 0] > 0).sum() > 2000
+    for name in ("beta", "segment"):
+        np.testing.assert_array_equal(maps[0][name], maps[1][name])
+
+
 # -- depth and colour (fusion.kernels.integrate_tsdf against Open3D's own integrate) --------------------------
 
 @pytest.mark.parametrize("settings", [{}, {"block_resolution": 5, "depth_max": 0.9, "sdf_trunc": 0.03}])

@@ -307,6 +307,23 @@ def test_segmenting_every_nth_frame_takes_class_evidence_and_segments_from_those
     assert not (tmp_path / "bad").exists()
 
 
+def test_mapping_takes_the_segmenters_probabilities_at_its_inference_size_not_upsampled():
+    """The bundled segmenter run at half the images' size: the map reads its fused probabilities as computed
+    (each pixel's covering one) and its instance image; the map is the one fused by hand from those."""
+    from segmentation import Segmenter
+
+    seq = make_scene("board", frames=3, width=160, height=120, seed=4)
+    segmenter = Segmenter.from_default(inference_size=(80, 60))
+    run = map_sequence(seq, segmenter=segmenter, voxel_size=0.02)
+    ref = SemanticMap(LIB, voxel_size=0.02)
+    for f in seq.frames:
+        parts = segmenter.predict_parts(f.color)
+        assert parts.computed_probs.shape == (60, 80, LIB.k)
+        ref.integrate(f.depth, f.color, parts.computed_probs, seq.intrinsics, f.pose,
+                      instances=parts.instance_image())
+    same_tables(voxel_table(run.map), voxel_table(ref))
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread priorities are Linux's")
 def test_reading_runs_below_fusion_and_segmenting_beside_it(monkeypatch):
     """With the labels segmenter the worker only reads frames: it runs READER_NICE steps below the caller,
