@@ -30,6 +30,7 @@ from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
 from inference.presets import Preset
 from fusion.blas import one_blas_thread
+from fusion.heap import keep_freed_memory
 from fusion.checkpoint import load_checkpoint, save_checkpoint
 from fusion.evaluation import GroundTruthViews
 from fusion.grid import SemanticMap
@@ -216,7 +217,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     sequential run (``overlap=False``) gives. ``segment_every`` n: only frames 0, n, 2n, ... are segmented
     (class evidence and segments), the others give depth and colour (a speed option: see the README's
     measurements). ``source`` describes the input for the summary (filled in when ``seq`` is a folder). A run
-    where no frame can be used raises ``InputError``.
+    where no frame can be used raises ``InputError``. The process's C allocator is told to keep freed memory
+    for reuse (``fusion.heap``: glibc's, process-wide).
     """
     from scenes import has_poses, read_any
 
@@ -229,6 +231,7 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     if isinstance(segment_every, bool) or not isinstance(segment_every, (int, np.integer)) or segment_every < 1:
         raise InputError(f"the segmentation stride (--segment-every, segment_every=) must be a whole number of "
                          f"frames, at least 1, got {segment_every!r}")
+    keep_freed_memory()  # each frame's arrays reuse the last one's memory (fusion.heap)
     library = library or default_library()
     name, model = _segmenter(segmenter, library, threads)
     tracked = not has_poses(seq)

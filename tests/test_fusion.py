@@ -6,8 +6,11 @@ material of the nearest scene triangle.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import zipfile
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
@@ -578,6 +581,41 @@ def test_ply_records_are_written_a_chunk_at_a_time_into_the_same_file(tmp_path, 
         tracemalloc.stop()
     assert path.read_bytes() == whole and len(mesh.vertices) > 3 * 777 and len(mesh.triangles) > 3 * 777
     assert peak < 0.25 * records, (peak, records)
+
+
+HEAP_ROOT = Path(__file__).resolve().parents[1]
+HEAP_SIZES = [300_000, 5_000_000, 1_200_000, 4_600_000, 900_000, 2_000_000]
+"""Bytes of a frame's arrays, which HEAP_FRAMES allocates and frees 40 times."""
+HEAP_FRAMES = f"""
+import resource, sys
+import numpy as np
+if sys.argv[1] == "keep":
+    from fusion.heap import keep_freed_memory
+    assert keep_freed_memory()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(40):
+    arrays = [np.ones(s // 8) for s in {HEAP_SIZES}]
+    del arrays
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def page_faults(mode: str) -> int:
+    """Minor page faults of HEAP_FRAMES's loop in a fresh Python, with glibc's thresholds ("default") or kept."""
+    out = subprocess.run([sys.executable, "-c", HEAP_FRAMES, mode], cwd=HEAP_ROOT, capture_output=True,
+                         text=True, check=True, env={"PYTHONPATH": str(HEAP_ROOT), "PATH": "/usr/bin:/bin"})
+    return int(out.stdout)
+
+
+@pytest.mark.skipif(__import__("platform").libc_ver()[0] != "glibc", reason="mallopt's thresholds are glibc's")
+def test_kept_freed_memory_serves_the_next_frames_arrays_without_fresh_pages() -> None:
+    """In a fresh process (the setting is process-wide and stays), allocating and freeing a frame's worth of
+    0.3-5 MB arrays over and over faults in fresh pages a fraction as often as with glibc's own thresholds
+    (one thread: with several, glibc's own count depends on how the threads meet its arenas)."""
+    default, kept = page_faults("default"), page_faults("keep")
+    pages = 40 * sum(HEAP_SIZES) // 4096
+    assert default > pages / 4  # glibc's own thresholds: a large share of the arrays come as fresh pages
+    assert kept < default / 5 and kept < pages / 20
 
 
 @pytest.mark.skipif(__import__("platform").libc_ver()[0] != "glibc", reason="malloc_trim is glibc's")
