@@ -7,16 +7,20 @@ their class evidence (``segmentation``) into a ``SemanticMap`` (``grid``; ``inte
 saves and loads maps (``checkpoint`` for runs in progress), ``ply`` meshes with per-vertex semantics and
 ``render`` pictures.
 """
-from fusion.grid import SemanticMap
-from fusion.integrate import FrameStats
-from fusion.mesh import SemanticMesh
-from fusion.outputs import write_outputs
-from fusion.pipeline import MapRun, map_sequence
-from fusion.ply import read_ply, write_ply
-from fusion.probe import ProbeResult
-from fusion.query import QueryResult
-from fusion.settings import MapSettings
-from fusion.store import load_map, save_map
+from scenes.open3d_import import defer_plotly_helpers
+
+defer_plotly_helpers()  # before fusion.grid imports Open3D (scenes.open3d_import)
+
+from fusion.grid import SemanticMap  # noqa: E402
+from fusion.integrate import FrameStats  # noqa: E402
+from fusion.mesh import SemanticMesh  # noqa: E402
+from fusion.outputs import write_outputs  # noqa: E402
+from fusion.pipeline import MapRun, map_sequence  # noqa: E402
+from fusion.ply import read_ply, write_ply  # noqa: E402
+from fusion.probe import ProbeResult  # noqa: E402
+from fusion.query import QueryResult  # noqa: E402
+from fusion.settings import MapSettings  # noqa: E402
+from fusion.store import load_map, save_map  # noqa: E402
 
 __all__ = ["FrameStats", "MapRun", "MapSettings", "ProbeResult", "QueryResult", "SemanticMap", "SemanticMesh",
            "load_map", "map_sequence", "read_ply", "save_map", "write_outputs", "write_ply"]

@@ -8,15 +8,19 @@ synthetic sequences; ``write_sequence`` / ``read_sequence`` write and read the c
 ``read_report`` lists what a reader left out, ``has_poses`` says whether the poses are known, and
 ``FrameError`` is the ``InputError`` of a frame that cannot be used (undecodable, or known bad: skippable).
 """
-from scenes.camera import Intrinsics
-from scenes.formats.canonical import read_sequence, write_sequence, write_sequence_folder
-from scenes.formats.detect import detect_format, has_poses, read_any, read_report
-from scenes.formats.files import FrameError
-from scenes.formats.sevenscenes import write_sevenscenes
-from scenes.formats.tum import write_tum
-from scenes.sequence import Frame, LazyFrames, Sequence
-from scenes.synthetic.layouts import NAMED_SCENES, random_scene
-from scenes.synthetic.make import make_scene, training_frames
+from scenes.open3d_import import defer_plotly_helpers
+
+defer_plotly_helpers()  # before anything imports Open3D (scenes.open3d_import)
+
+from scenes.camera import Intrinsics  # noqa: E402
+from scenes.formats.canonical import read_sequence, write_sequence, write_sequence_folder  # noqa: E402
+from scenes.formats.detect import detect_format, has_poses, read_any, read_report  # noqa: E402
+from scenes.formats.files import FrameError  # noqa: E402
+from scenes.formats.sevenscenes import write_sevenscenes  # noqa: E402
+from scenes.formats.tum import write_tum  # noqa: E402
+from scenes.sequence import Frame, LazyFrames, Sequence  # noqa: E402
+from scenes.synthetic.layouts import NAMED_SCENES, random_scene  # noqa: E402
+from scenes.synthetic.make import make_scene, training_frames  # noqa: E402
 
 __all__ = ["Frame", "FrameError", "Intrinsics", "LazyFrames", "NAMED_SCENES", "Sequence", "detect_format",
            "has_poses", "make_scene", "random_scene", "read_any", "read_report", "read_sequence",
