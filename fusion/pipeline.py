@@ -237,8 +237,13 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     tracked = not has_poses(seq)
     base = MapSettings.with_overrides(settings, overrides)
     decoded: dict[int, Any] = {}
-    smap = SemanticMap(library, preset, base, device=device,
-                       block_count=presize(seq, base, tracked, decoded, device))
+    warming = _warm_up(model, seq.intrinsics.width, seq.intrinsics.height)
+    try:
+        smap = SemanticMap(library, preset, base, device=device,
+                           block_count=presize(seq, base, tracked, decoded, device))
+    finally:
+        if warming is not None:
+            warming.join()
     run = MapRun(smap, seq, name, tracked, truth=GroundTruthViews(seq.intrinsics.matrix(), TRUTH_EVERY),
                  source=dict(source or {"path": seq.name or None, "format": None}),
                  segment_every=int(segment_every))
@@ -322,6 +327,34 @@ def _lower_priority() -> None:
         os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + READER_NICE))
     except OSError:
         pass
+
+
+def _warm_up(model: Any, width: int, height: int) -> threading.Thread | None:
+    """For the bundled pipeline (a ``segmentation.Segmenter``), a started thread that segments a made-up image
+    of the recording's size (grey, with three coloured rectangles, which the mask model finds: its masks'
+    kernels load too) and drops the result: the models' first runs and the compiled kernels' loading (0.38
+    s of the room's first frame) then happen while the map is sized, on a core that would wait, rather than
+    on the first frame's path. The caller joins it once the map is made; it raises nothing (a model that
+    fails fails on the first frame instead). The room's onnx command, seven interleaved pairs: 11.6-12.4 s (median
+    12.0) -> 11.1-12.3 s (median 11.6)."""
+    from segmentation import Segmenter
+
+    if not isinstance(model, Segmenter):  # a user's object need not be safe to call from another thread
+        return None
+    image = np.full((height, width, 3), 120, dtype=np.uint8)
+    image[height // 4:height // 2, width // 4:width // 2] = (200, 40, 40)
+    image[height // 8:height // 3, width // 2:3 * width // 4] = (30, 30, 200)
+    image[height // 2:] = (60, 160, 60)
+
+    def segment() -> None:
+        try:
+            model.predict_parts(image).instance_image()
+        except Exception:  # noqa: BLE001 - only a warm-up
+            pass
+
+    thread = threading.Thread(target=segment, name="warm-up")
+    thread.start()
+    return thread
 
 
 def _segmenter(segmenter: Any, library: MaterialLibrary, threads: int | None) -> tuple[str, Any]:

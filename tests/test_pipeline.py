@@ -324,6 +324,51 @@ def test_mapping_takes_the_segmenters_probabilities_at_its_inference_size_not_up
     same_tables(voxel_table(run.map), voxel_table(ref))
 
 
+def test_the_bundled_segmenter_is_warmed_up_while_the_map_is_sized_and_done_before_the_first_frame():
+    """A ``Segmenter`` segments a made-up image of the recording's size in a thread of its own while the map
+    is sized; that ends before the first frame is segmented (here the warm-up is made slower than sizing); a
+    segmenter object of the user's is only ever called by the pipeline's own worker."""
+    import threading
+    import time
+
+    from segmentation import Segmenter
+
+    calls = []
+
+    def recorded(segment, rgb):
+        start = time.perf_counter()
+        if threading.current_thread().name == "warm-up":
+            time.sleep(2.0)
+        parts = segment(rgb)
+        calls.append((threading.current_thread().name, rgb.shape, start, time.perf_counter()))
+        return parts
+
+    class Recorded(Segmenter):
+        def predict_parts(self, rgb):
+            return recorded(super().predict_parts, rgb)
+
+    class Users:  # the user's own object, wrapping the bundled models
+        def __init__(self):
+            self.inner = Segmenter.from_default(inference_size=(80, 60))
+
+        def predict(self, rgb):
+            return self.predict_parts(rgb).probs
+
+        def predict_parts(self, rgb):
+            return recorded(self.inner.predict_parts, rgb)
+
+    seq = make_scene("board", frames=2, width=160, height=120, seed=5)
+    base = Segmenter.from_default()
+    map_sequence(seq, segmenter=Recorded(base.masks.path, base.classes.path, inference_size=(80, 60)),
+                 voxel_size=0.02)
+    assert [c[0] for c in calls][0] == "warm-up" and len(calls) == 3
+    assert calls[0][1] == (120, 160, 3) and calls[0][3] <= min(c[2] for c in calls[1:])
+    assert all(c[0].startswith("prepare") for c in calls[1:])
+    calls.clear()
+    map_sequence(seq, segmenter=Users(), voxel_size=0.02)
+    assert len(calls) == 2 and all(c[0].startswith("prepare") for c in calls)
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread priorities are Linux's")
 def test_reading_runs_below_fusion_and_segmenting_beside_it(monkeypatch):
     """With the labels segmenter the worker only reads frames: it runs READER_NICE steps below the caller,
