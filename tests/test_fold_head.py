@@ -90,3 +90,13 @@ def test_a_model_without_a_segformer_head_is_refused(tmp_path: Path) -> None:
     model = onnx.load(str(pooling_segformer(tmp_path / "pool.onnx", np.eye(3, dtype=np.float32))))
     with pytest.raises(NoDecodeHead, match="no 1x1 convolution"):
         fold_decode_head(model)
+
+
+def test_the_command_line_refuses_a_model_without_the_head_with_one_error_line(tmp_path: Path, capsys) -> None:
+    from segmentation.training import fold_head
+
+    with pytest.raises(SystemExit) as stop:
+        fold_head.main([str(MODELS / "masks.onnx"), str(tmp_path / "out.onnx")])
+    assert stop.value.code == 2 and not (tmp_path / "out.onnx").exists()
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "no 1x1 convolution" in err and len(err.splitlines()) == 1

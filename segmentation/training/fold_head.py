@@ -19,10 +19,12 @@ segmentation.training.fold_head IN OUT`` prints it).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 import onnx
+from google.protobuf.message import DecodeError
 from onnx import numpy_helper
 
 
@@ -151,8 +153,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("source", type=Path, help="a SegFormer-layout ONNX file")
     ap.add_argument("out", type=Path, help="where to write the folded model")
     args = ap.parse_args(argv)
-    model = onnx.load(str(args.source))
-    removed = fold_decode_head(model)
+    try:
+        model = onnx.load(str(args.source))
+        removed = fold_decode_head(model)
+    except (OSError, DecodeError, NoDecodeHead) as e:
+        print(f"error: {args.source}: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     onnx.checker.check_model(model)
     onnx.save(model, str(args.out))
     print(f"wrote {args.out}: {removed} nodes fewer, max |folded - original| logit = "
