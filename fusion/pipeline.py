@@ -30,10 +30,10 @@ from inference.errors import InputError
 from inference.library import MaterialLibrary, default_library
 from inference.presets import Preset
 from fusion.blas import one_blas_thread
-from fusion.heap import keep_freed_memory
 from fusion.checkpoint import load_checkpoint, save_checkpoint
 from fusion.evaluation import GroundTruthViews
 from fusion.grid import SemanticMap
+from fusion.heap import keep_freed_memory
 from fusion.probe import ProbeResult, apply_probe
 from fusion.settings import MapSettings
 from fusion.sizing import presize
