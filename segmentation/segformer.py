@@ -32,21 +32,29 @@ def pixel_values(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
     return kernels.normalised_planes(np.ascontiguousarray(img), np.float32(1 / 255), IMAGENET_MEAN, IMAGENET_STD)
 
 
-def softmax(x: np.ndarray, axis: int = 0) -> np.ndarray:
-    """Numerically stable softmax along ``axis``, in place (``x`` is overwritten and returned)."""
-    x -= x.max(axis=axis, keepdims=True)
-    np.exp(x, out=x)
-    x /= x.sum(axis=axis, keepdims=True)
-    return x
+def softmax_planes(planes: np.ndarray) -> np.ndarray:
+    """Numerically stable softmax over the classes of (K, h, w) float32 class planes, in place (``planes`` is
+    overwritten and returned). The exponentials are OpenCV's (``cv2.exp``: 0.25 against numpy's 1.96 ms for a
+    room frame's 15 planes at 320x240; the two differ by at most 2 units in the last place)."""
+    planes -= planes.max(axis=0)
+    flat = planes.reshape(-1, planes.shape[-1])
+    cv2.exp(flat, flat)
+    planes /= planes.sum(axis=0)
+    return planes
 
 
 def probabilities(logits: np.ndarray, height: int, width: int) -> np.ndarray:
     """(K, h, w) logits to height×width×K float32 probabilities: each class's logits upsampled bilinearly with
     half-pixel centres (PyTorch's ``interpolate(mode="bilinear", align_corners=False)``), then softmax over
-    the classes. The work is done on class planes, where the reductions over classes are fast."""
-    planes = np.stack([cv2.resize(np.ascontiguousarray(c, dtype=np.float32), (width, height),
-                                  interpolation=cv2.INTER_LINEAR) for c in logits])
-    return np.ascontiguousarray(softmax(planes, axis=0).transpose(1, 2, 0))
+    the classes. The work is done on class planes, where the reductions over classes are fast, each plane
+    upsampled into its place, and the planes interleaved at the end by ``cv2.merge`` (0.5 against 1.4 ms for
+    numpy's transposed copy)."""
+    k = len(logits)
+    planes = np.empty((k, height, width), dtype=np.float32)
+    for c, plane in zip(logits, planes):
+        cv2.resize(np.ascontiguousarray(c, dtype=np.float32), (width, height), dst=plane,
+                   interpolation=cv2.INTER_LINEAR)
+    return cv2.merge(list(softmax_planes(planes))).reshape(height, width, k)
 
 
 class SegFormer:

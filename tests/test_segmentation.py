@@ -119,6 +119,20 @@ def test_probabilities_upsample_then_softmax() -> None:
     np.testing.assert_allclose(p[0, 0], e / e.sum(), atol=1e-5)
 
 
+def test_probabilities_are_the_softmax_of_the_upsampled_logits_to_float_rounding() -> None:
+    """OpenCV's exponentials and interleaving against a float64 softmax of the same upsampled planes, with
+    logits large enough that an unshifted exponential would overflow float32."""
+    import cv2
+
+    logits = (np.random.default_rng(3).normal(size=(15, 6, 8)) * 40).astype(np.float32)
+    planes = np.stack([cv2.resize(c, (32, 24), interpolation=cv2.INTER_LINEAR) for c in logits]).astype(np.float64)
+    e = np.exp(planes - planes.max(axis=0))
+    want = (e / e.sum(axis=0)).transpose(1, 2, 0)
+    got = probabilities(logits, 24, 32)
+    assert got.shape == (24, 32, 15) and got.flags.c_contiguous
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+
+
 def test_segformer_model_output_is_image_sized_probabilities(tmp_path: Path) -> None:
     weights = np.array([[4, 0, 0], [0, 4, 0], [0, 0, 4]], np.float32)
     model = SegFormer(pooling_segformer(tmp_path / "sf.onnx", weights, ["wood", "metal", "ice"]), threads=1)
