@@ -51,8 +51,9 @@ def fold_decode_head(model: onnx.ModelProto) -> int:
         matmul, add = _projection(upsampled, producer, weights)
         f_i = mix[:, i * width:(i + 1) * width]
         w = _constant(matmul.input[1], producer, weights) @ f_i.T
-        b_at = next(k for k, name in enumerate(add.input) if _constant(name, producer, weights) is not None)
-        b = f_i @ _constant(add.input[b_at], producer, weights) + (bias if i == len(concat.input) - 1 else 0.0)
+        b_at, b_i = next((k, c) for k, c in enumerate(_constant(n, producer, weights) for n in add.input)
+                         if c is not None)
+        b = f_i @ b_i + (bias if i == len(concat.input) - 1 else 0.0)
         for node, k, value in ((matmul, 1, w), (add, b_at, b)):  # new initializers: the old may be shared
             name = f"{node.name or node.output[0]}/folded"
             g.initializer.append(numpy_helper.from_array(value.astype(np.float32), name))
