@@ -105,7 +105,8 @@ def _room_rows(tmp: Path) -> list[dict]:
         rows.append({"name": f"room: end to end, {seg}", "value": fps, "unit": "fps",
                      **({"target": ">= 8", "ok": fps >= 8} if seg == "onnx" else {}),
                      "note": f"whole command {wall:.1f} s incl. start-up, numba's first call and export (rounds "
-                             f"{walls[seg]} s)"})
+                             f"{walls[seg]} s)" + (f"; the segments settled by their planes "
+                                                  f"{s['timings_s']['settle']:.2f} s" if seg != "none" else "")})
         if s["label_accuracy"] is not None and seg != "none":
             target = {"labels": 99.0, "onnx": 92.9}[seg]
             acc = 100 * s["label_accuracy"]

@@ -681,6 +681,81 @@ def fuse_segment_labels(segment, vrows, current, vinst, lookup, max_confidence):
 
 
 @njit(cache=True, nogil=True)
+def surface_voxels(segment, weight, tsdf, beta, parent, blocks, keys, res, reach, initial):  # pragma: no cover
+    """``fusion.planes._surface_voxels`` in two passes over the voxels of the blocks ``blocks`` (buffer indices;
+    block coordinates ``keys``): the observed voxels (weight > 0) with a segment whose stored TSDF is within
+    ``reach`` of 0: (grid rows, integer voxels (n, 3), root segments (through ``parent``), stored TSDF,
+    most likely class (of ``initial`` where the voxel has no class evidence; ties to the lowest))."""
+    k = beta.shape[1]
+    r3 = res * res * res
+    n = 0
+    for bi in range(blocks.shape[0]):
+        for row in range(blocks[bi] * r3, (blocks[bi] + 1) * r3):
+            if segment[row, 0] > 0 and weight[row, 0] > 0 and abs(tsdf[row, 0]) <= reach:
+                n += 1
+    rows = np.empty(n, dtype=np.int64)
+    vox = np.empty((n, 3), dtype=np.int64)
+    seg = np.empty(n, dtype=np.int64)
+    sdf = np.empty(n, dtype=np.float32)
+    look = np.empty(n, dtype=np.int64)
+    prior = 0
+    for c in range(k):
+        if initial[c] > initial[prior]:
+            prior = c
+    i = 0
+    for bi in range(blocks.shape[0]):
+        b = blocks[bi]
+        for row in range(b * r3, (b + 1) * r3):
+            if not (segment[row, 0] > 0 and weight[row, 0] > 0 and abs(tsdf[row, 0]) <= reach):
+                continue
+            local = row - b * r3
+            rows[i] = row
+            vox[i, 0] = keys[bi, 0] * res + local % res
+            vox[i, 1] = keys[bi, 1] * res + local // res % res
+            vox[i, 2] = keys[bi, 2] * res + local // (res * res)
+            seg[i] = _root(parent, np.int64(segment[row, 0]))
+            sdf[i] = tsdf[row, 0]
+            top = prior
+            if beta[row, 0] > 0:
+                top = 0
+                for c in range(1, k):
+                    if beta[row, c] > beta[row, top]:
+                        top = c
+            look[i] = top
+            i += 1
+    return rows, vox, seg, sdf, look
+
+
+@njit(cache=True, nogil=True)
+def connected_parts(n, a, b):  # pragma: no cover - compiled
+    """(n,) the connected part of each of n nodes joined by the edges (a[e], b[e]), numbered 0, 1, ... in the
+    order of each part's first node (for ``fusion.planes``): a union-find with path halving."""
+    parent = np.arange(n)
+    for e in range(a.shape[0]):
+        x, y = a[e], b[e]
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        while parent[y] != y:
+            parent[y] = parent[parent[y]]
+            y = parent[y]
+        if x != y:
+            parent[max(x, y)] = min(x, y)
+    out = np.empty(n, dtype=np.int64)
+    parts = 0
+    for i in range(n):  # a root is the smallest node of its part, so it comes before the rest of the part
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        if r == i:
+            out[i] = parts
+            parts += 1
+        else:
+            out[i] = out[r]
+    return out
+
+
+@njit(cache=True, nogil=True)
 def voxel_rows(voxels, table, low, dims, res):  # pragma: no cover - compiled
     """``fusion.integrate._voxel_rows`` by its dense table: the grid row of each integer voxel (3, n), from
     ``table`` (the row of each block's first voxel, -res^3 where the frame has no block) over the box of

@@ -34,6 +34,7 @@ from fusion.checkpoint import load_checkpoint, save_checkpoint
 from fusion.evaluation import GroundTruthViews
 from fusion.grid import SemanticMap
 from fusion.heap import keep_freed_memory
+from fusion.planes import settle_segments
 from fusion.probe import ProbeResult, apply_probe
 from fusion.settings import MapSettings
 from fusion.sizing import presize
@@ -218,7 +219,8 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
     (class evidence and segments), the others give depth and colour (a speed option: see the README's
     measurements). ``source`` describes the input for the summary (filled in when ``seq`` is a folder). A run
     where no frame can be used raises ``InputError``. The process's C allocator is told to keep freed memory
-    for reuse (``fusion.heap``: glibc's, process-wide).
+    for reuse (``fusion.heap``: glibc's, process-wide). Once the frames are fused, the segments are settled
+    by the planes they stand on (``fusion.planes.settle_segments``).
     """
     from scenes import has_poses, read_any
 
@@ -302,6 +304,9 @@ def map_sequence(seq: Any, *, segmenter: str | FrameSegmenter = "onnx", library:
         reasons = "; ".join(sorted({s["reason"] for s in run.skipped}))[:300]
         hint = "".join(f"; {w}" for w in run.warnings if w.startswith(DEPTH_WARNING))
         raise InputError(f"no frame of the sequence could be used ({reasons}){hint}")
+    t0 = time.perf_counter()
+    settle_segments(run.map)
+    run.seconds["settle"] = time.perf_counter() - t0  # once a map, apart from the frames' fusion
     return run
 
 

@@ -15,6 +15,7 @@ import inference
 from fusion import MapSettings, SemanticMap, load_map, map_sequence, read_ply, write_outputs
 from fusion.demo import DEMO_VOXEL
 from fusion.grid import FIRST_FRAME_ROOM
+from fusion.planes import settle_segments
 from inference.bmm import bmm_update as bmm_update_module
 from inference.errors import InputError
 from inference.library import default_library
@@ -146,7 +147,10 @@ class LabelsOf:
         return self.frames[rgb.tobytes()]
 
 
-def test_a_segmenter_object_drives_the_map_like_the_labels_it_returns(cone_small):
+def test_a_segmenter_object_drives_the_map_like_the_labels_it_returns(cone_small, monkeypatch):
+    import fusion.pipeline
+
+    monkeypatch.setattr(fusion.pipeline, "settle_segments", lambda smap: {})  # it needs segments (tests/test_planes)
     seq = read_sequence(cone_small)
     a = map_sequence(seq, segmenter="labels", voxel_size=0.02)
     b = map_sequence(seq, segmenter=LabelsOf(seq), voxel_size=0.02)
@@ -290,6 +294,7 @@ def test_segmenting_every_nth_frame_takes_class_evidence_and_segments_from_those
     for i, f in enumerate(seq.frames):
         ref.integrate(f.depth, f.color, None if i % 3 else f.labels, seq.intrinsics, f.pose,
                       instances=None if i % 3 else f.instances)
+    settle_segments(ref)  # as map_sequence does once the frames are fused
     same_tables(voxel_table(labelled.map), voxel_table(ref))
     assert len(labelled.map.segments.parent) > 1
     from scenes import write_sequence
@@ -321,6 +326,7 @@ def test_mapping_takes_the_segmenters_probabilities_at_its_inference_size_not_up
         assert parts.computed_probs.shape == (60, 80, LIB.k)
         ref.integrate(f.depth, f.color, parts.computed_probs, seq.intrinsics, f.pose,
                       instances=parts.instance_image())
+    settle_segments(ref)  # as map_sequence does once the frames are fused
     same_tables(voxel_table(run.map), voxel_table(ref))
 
 

@@ -1,0 +1,232 @@
+"""Segments settled by the planes they stand on, once a sequence is mapped (``fusion.pipeline.map_sequence``).
+
+A floor's masks and its look spill onto what stands on it: a cone's tip and base, a slab's top edge, a box's
+lowest centimetres end in the floor's segment or keep the floor's class (the masks are a quarter of the model's
+input size, the classifier's logits too, and a camouflaged object wears its ground's colour, so no edge in the
+image holds them back). Colour cannot tell those voxels apart; the geometry can: they stand off the floor's
+plane. For each segment of at least ``MIN_VOXELS`` surface voxels whose voxels lie on a plane (``PLANAR_SHARE``
+of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
+
+1. its voxels more than ``OFF_PLANE`` voxels off the plane on the cameras' side, in connected parts
+   (26-neighbours), each join the other segment whose off-plane voxels they touch most, if the part is at most
+   ``FRINGE_SHARE`` of that segment and at least half of it looks like one of the two segments (a part that
+   looks like neither is an object of its own that the floor's masks took in, and stays);
+2. the voxels of the other segments within ``BAND`` voxels above the plane, inside its extent, that look like
+   the planar segment while their own segment's main look is another, take their segment's main look, unless
+   they are at least half of their segment's voxels in that band (then that look is the object's own: an
+   object of the floor's material).
+
+Taking a look replaces a voxel's Dirichlet by the mean of its segment's voxels of that look: in 3-D what the
+segmenter does within a mask (``segmentation.regions``: a region's class probabilities averaged). Surface
+voxels are the observed voxels with a segment within a voxel of the surface. Measured on development maps
+(``random:1200-1219`` x 3 realizations of the robot's drags, never the bench's seeds; bench/HISTORY.md):
+correctly seen objects kept 281 -> 284 of 288, spill 0.28 -> 0.69%, camouflaged objects corrected 22 of 66 both;
+development pairs, ice seen as flooring 16 -> 18 of 24, wood seen as rocks 21 of 24 both.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from fusion.segments import voxel_segments
+
+if TYPE_CHECKING:
+    from fusion.grid import SemanticMap
+
+REACH = 2.0
+"""Voxels of the surface (signed distance, in voxels) whose segments and looks are settled: the mesh's
+vertices take theirs from voxels up to about this far (a thin tip's fused distances are smeared)."""
+MIN_VOXELS = 200
+"""Surface voxels a segment needs for its plane to be fitted."""
+PLANAR_SHARE = 0.7
+"""A segment is planar when this share of its surface voxels lies within ``ON_PLANE`` of its plane..."""
+ON_PLANE = 1.0
+"""... voxels."""
+OFF_PLANE = 1.5
+"""Voxels off the plane (on the cameras' side) beyond which a voxel does not lie on it."""
+FRINGE_SHARE = 0.2
+"""An off-plane part joins a segment at most this many times its size."""
+BAND = 5.0
+"""Voxels above a plane within which another segment's voxels that look like the plane's segment take their
+own segment's look."""
+FIT_SAMPLE = 5000
+"""Voxels a plane is fitted to (a segment's, evenly strided)."""
+CHUNK = 1 << 20
+"""Voxels whose Dirichlet is read at once for their looks."""
+
+
+def fit_plane(points: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """(a point on the plane, its unit normal) fitted to points (n, 3) by least squares (the singular vector of
+    the smallest singular value), refitted ``rounds`` times to the points within twice the median distance of
+    the last fit, so that an object standing on a floor does not tilt the floor's plane."""
+    keep = np.asarray(points, dtype=np.float64)
+    centre, normal = keep.mean(axis=0), np.array([0.0, 0.0, 1.0])
+    for _ in range(rounds + 1):
+        centre = keep.mean(axis=0)
+        normal = np.linalg.svd(keep - centre, full_matrices=False)[2][2]
+        dist = np.abs((points - centre) @ normal)
+        keep = points[dist <= 2.0 * np.median(dist) + 1e-9]
+    return centre, normal
+
+
+def settle_segments(smap: "SemanticMap") -> dict[str, int]:
+    """Settle the map's segments and looks by its planar segments (see the module docstring), in place;
+    returns the voxels that joined another segment and the voxels that took another look."""
+    from fusion.query import sample_tsdf
+
+    if smap.segments.count == 0:  # no mask stage (``--segmenter none``): nothing to settle
+        return {"joined": 0, "relooked": 0}
+    vs = smap.settings.voxel_size
+    flat, vox, seg, sdf, look = _surface_voxels(smap)
+    if not len(seg):
+        return {"joined": 0, "relooked": 0}
+    tally = np.bincount(seg)  # segment ids are small (they are handed out one by one)
+    ids = np.flatnonzero(tally)
+    counts = tally[ids]
+    index = np.zeros(len(tally), dtype=np.int64)
+    index[ids] = np.arange(len(ids))
+    inverse = index[seg]
+    main = _main_looks(inverse, look, len(ids), smap.k)
+    new = inverse.copy()  # segments as indices into ids
+    planes = []
+    for s in np.flatnonzero(counts >= MIN_VOXELS)[np.argsort(-counts[counts >= MIN_VOXELS], kind="stable")]:
+        own = np.flatnonzero(inverse == s)
+        fit = own[np.abs(sdf[own]) <= 1.0]
+        if len(fit) < MIN_VOXELS:
+            continue
+        centre, normal = fit_plane(vox[fit[::max(1, len(fit) // FIT_SAMPLE)]].astype(np.float64))
+        probe = fit[::max(1, len(fit) // 2000)]
+        _, grad, ok = sample_tsdf(smap, vox[probe] * vs)  # the TSDF grows toward the cameras
+        if np.sum(grad[ok] @ normal) < 0:
+            normal = -normal
+        height = _heights(own, centre, normal, vox, sdf)
+        if np.mean(np.abs(height) <= ON_PLANE) < PLANAR_SHARE:
+            continue
+        planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0)))
+        _join_fringes(own[height > OFF_PLANE], s, centre, normal, vox, sdf, inverse, look, main, counts, new)
+    joined = new != inverse
+    main = _main_looks(new, look, len(ids), smap.k)
+    relook = joined & (look != main[new])
+    for s, centre, normal, lo, hi in planes:
+        relook |= _band_looks(s, centre, normal, lo, hi, vox, sdf, new, look, main)
+    if joined.any():
+        rows = flat[joined]
+        values = smap.read_attribute("segment", rows)
+        values[:, 0] = ids[new[joined]]
+        smap.write_attribute("segment", rows, values)
+    todo = np.flatnonzero(relook)
+    for t in np.unique(new[todo]).tolist():
+        like = flat[(new == t) & (look == main[t])]
+        mean = np.zeros(smap.k)
+        for i in range(0, len(like), CHUNK):
+            mean += smap.read_beta(like[i:i + CHUNK])[0].sum(axis=0, dtype=np.float64)
+        rows = flat[todo[new[todo] == t]]
+        smap.write_beta(rows, np.repeat((mean / len(like)).astype(np.float32)[None], len(rows), axis=0))
+    return {"joined": int(joined.sum()), "relooked": int(len(todo))}
+
+
+def _surface_voxels(smap: "SemanticMap", compiled: bool = True) -> tuple[np.ndarray, ...]:
+    """(grid rows, integer voxels (n, 3), root segments, signed distances in voxels (+ toward the cameras),
+    looks) of the observed voxels with a segment within ``REACH`` of the surface; a CPU map in one compiled
+    pass (``fusion.kernels.surface_voxels``; the room's grid: 0.3 s in numpy), which ``compiled=False``
+    declines."""
+    from fusion.query import compiles
+
+    scale = smap.settings.sdf_trunc / smap.settings.voxel_size  # stored TSDF -> voxels
+    if compiled and compiles(smap):
+        from fusion import kernels
+
+        keys, buf = smap.active_blocks()
+        rows, vox, seg, sdf, look = kernels.surface_voxels(
+            smap.attribute_view("segment"), smap.attribute_view("weight"), smap.attribute_view("tsdf"),
+            smap.attribute_view("beta"), smap.segments.parent, buf, keys.astype(np.int64),
+            smap.settings.block_resolution, np.float32(REACH / scale), smap.initial_beta)
+        return rows, vox, seg, sdf.astype(np.float64) * scale, look
+    seg, rows, vox = voxel_segments(smap)
+    sdf = smap.read_attribute("tsdf", rows)[:, 0].astype(np.float64) * scale
+    near = np.abs(sdf) <= REACH
+    rows, vox, seg, sdf = rows[near], vox[near], seg[near], sdf[near]
+    look = np.concatenate([smap.read_beta(rows[i:i + CHUNK])[0].argmax(axis=1) for i in range(0, len(rows), CHUNK)]
+                          or [np.zeros(0, dtype=np.int64)])
+    return rows, vox, seg, sdf, look
+
+
+def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.ndarray:
+    """(n,) each segment's most common look among its voxels (segment indices (m,), looks (m,))."""
+    return np.bincount(segment * k + look, minlength=n * k).reshape(n, k).argmax(axis=1)
+
+
+def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray,
+                  sdf: np.ndarray, segment: np.ndarray, look: np.ndarray, main: np.ndarray, counts: np.ndarray,
+                  new: np.ndarray) -> None:
+    """Rule 1 for the planar segment ``s``: its off-plane voxels ``off`` (indices) in connected parts, each
+    written into ``new`` as the segment it joins (if any)."""
+    from fusion import kernels
+
+    if not len(off):
+        return
+    lo, hi = vox[off].min(axis=0) - 1, vox[off].max(axis=0) + 1
+    box = np.flatnonzero(np.all((vox >= lo) & (vox <= hi), axis=1))  # the voxels that can be off's neighbours
+    dims = hi - lo + 1
+    code = _codes(vox[box] - lo, dims)
+    order = np.argsort(code)
+    code, box = code[order], box[order]
+    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    offsets = offsets[np.any(offsets != 0, axis=1)]
+    q = _codes(vox[off][:, None, :] - lo + offsets[None], dims)
+    at = np.minimum(np.searchsorted(code, q), len(code) - 1)
+    hit = code[at] == q
+    i = np.repeat(np.arange(len(off)), len(offsets))[hit.ravel()]
+    j = box[at[hit]]
+    position = np.full(len(vox), -1, dtype=np.int64)
+    position[off] = np.arange(len(off))
+    inner = position[j] >= 0
+    part = kernels.connected_parts(len(off), i[inner], position[j[inner]])
+    other = ~inner & (segment[j] != s) & (_heights(j, centre, normal, vox, sdf) > OFF_PLANE)
+    if not other.any():
+        return
+    pair = part[i[other]] * len(counts) + segment[j[other]]
+    pairs, touches = np.unique(pair, return_counts=True)
+    parts, segs = np.divmod(pairs, len(counts))
+    best = np.lexsort((-touches, parts))
+    best = best[np.r_[True, parts[best][1:] != parts[best][:-1]]]
+    size = np.bincount(part, minlength=len(off))
+    for p, t in zip(parts[best].tolist(), segs[best].tolist()):
+        members = off[part == p]
+        alike = (look[members] == main[t]) | (look[members] == main[s])
+        if size[p] <= FRINGE_SHARE * counts[t] and np.mean(alike) >= 0.5:
+            new[members] = t
+
+
+def _band_looks(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray, vox: np.ndarray,
+                sdf: np.ndarray, segment: np.ndarray, look: np.ndarray, main: np.ndarray) -> np.ndarray:
+    """Rule 2 for the planar segment ``s``: (n,) the voxels that take their segment's main look."""
+    n, out = len(main), np.zeros(len(vox), dtype=bool)
+    reach = int(np.ceil(BAND))
+
+    def in_band(i: np.ndarray) -> np.ndarray:
+        i = i[(segment[i] != s) & (main[segment[i]] != main[s])]
+        i = i[np.all((vox[i] >= lo - reach) & (vox[i] <= hi + reach), axis=1)]
+        height = _heights(i, centre, normal, vox, sdf)
+        return i[(height > OFF_PLANE) & (height <= BAND)]
+
+    like = in_band(np.flatnonzero(look == main[s]))
+    if not len(like):
+        return out
+    band = in_band(np.flatnonzero(np.isin(segment, np.unique(segment[like]))))  # their segments' band voxels
+    share = np.bincount(segment[like], minlength=n) < 0.5 * np.bincount(segment[band], minlength=n)
+    out[like[share[segment[like]]]] = True
+    return out
+
+
+def _heights(i: np.ndarray, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray, sdf: np.ndarray) -> np.ndarray:
+    """Height (voxels) above the plane (``centre``, unit ``normal`` toward the cameras) of the surface near
+    voxels ``i``: the voxel's own height less its signed distance, as if the surface there were parallel to
+    the plane (exact for the plane's own voxels; for others it errs by at most ``REACH``)."""
+    return (vox[i] - centre) @ normal - sdf[i]
+
+
+def _codes(v: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """One integer per voxel offset ``v`` (..., 3) within a box of ``dims``."""
+    return (v[..., 0] * dims[1] + v[..., 1]) * dims[2] + v[..., 2]

@@ -1,0 +1,177 @@
+"""Segments settled by the planes they stand on (``fusion.planes``): a floor's masks and look that spilled onto
+what stands on it go back to the object, and what is not a spill stays."""
+from __future__ import annotations
+
+from collections import deque
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from fusion import SemanticMap
+from fusion.planes import BAND, OFF_PLANE, fit_plane, settle_segments
+from inference.library import default_library
+
+LIB = default_library()
+VOXEL = 0.02
+
+
+@lru_cache(maxsize=None)
+def cone_scene():
+    from scenes import make_scene
+
+    seq = make_scene("cone", noise=False, frames=10, width=160, height=120)
+    return seq, tuple(seq.frames)
+
+
+def heights(frame, intr) -> np.ndarray:
+    """(H, W) world height (z) of each pixel's surface point."""
+    v, u = np.mgrid[:intr.height, :intr.width]
+    z = frame.depth
+    pc = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], -1)
+    return pc @ frame.pose[:3, :3].T[:, 2] + frame.pose[2, 3]
+
+
+def object_id(seq, name: str) -> int:
+    return next(o["id"] for o in seq.instances if o["name"] == name)
+
+
+def spilled_map(target: str, low: float, high: float, label: str, instance: str | None) -> tuple:
+    """The cone scene mapped from its label and instance images, where the pixels of object ``target``
+    between heights ``low`` and ``high`` (m) carry class ``label`` and the instance of ``instance`` (None:
+    their own): (map, sequence, that object's id)."""
+    seq, frames = cone_scene()
+    obj = object_id(seq, target)
+    m = SemanticMap(LIB, voxel_size=VOXEL)
+    for f in frames:
+        labels, inst = f.labels.copy(), f.instances.copy()
+        h = heights(f, seq.intrinsics)
+        spill = (inst == obj) & (h > low) & (h < high)
+        labels[spill] = LIB.index(label)
+        if instance is not None:
+            inst[spill] = object_id(seq, instance)
+        m.integrate(f.depth, f.color, labels, seq.intrinsics, f.pose, instances=inst)
+    return m, seq, obj
+
+
+def vertices_of(m: SemanticMap, seq, obj: int, low: float, high: float) -> tuple[np.ndarray, np.ndarray]:
+    """(segment, label) of the mesh vertices on object ``obj`` between heights ``low`` and ``high``."""
+    mesh = m.extract_mesh()
+    _, inst, dist = seq.scene.closest(mesh.vertices)
+    z = mesh.vertices[:, 2]
+    sel = (inst == obj) & (dist < VOXEL) & (z > low) & (z < high)
+    assert sel.sum() > 20
+    return mesh.properties["segment"][sel], mesh.properties["label"][sel]
+
+
+def segment_of(m: SemanticMap, seq, obj: int) -> int:
+    """The segment most of object ``obj``'s vertices carry."""
+    segment, _ = vertices_of(m, seq, obj, -1.0, 10.0)
+    return int(np.bincount(segment).argmax())
+
+
+def test_fit_plane_ignores_an_object_standing_on_the_floor():
+    rng = np.random.default_rng(0)
+    floor = np.column_stack([rng.uniform(-1, 1, (4000, 2)), 0.1 + rng.normal(0, 0.002, 4000)])
+    box = np.column_stack([rng.uniform(0.2, 0.4, (1500, 2)), rng.uniform(0.1, 0.4, 1500)])
+    centre, normal = fit_plane(np.vstack([floor, box]))
+    assert abs(abs(normal[2]) - 1) < 1e-3
+    assert abs(centre[2] - 0.1) < 0.005
+
+
+def test_connected_parts_are_the_graphs_components_in_order_of_first_node():
+    from fusion.kernels import connected_parts
+
+    rng = np.random.default_rng(1)
+    n = 300
+    a, b = rng.integers(0, n, 240), rng.integers(0, n, 240)
+    got = connected_parts(n, a, b)
+    near = [[] for _ in range(n)]
+    for x, y in zip(a.tolist(), b.tolist()):
+        near[x].append(y)
+        near[y].append(x)
+    want, parts = np.full(n, -1), 0
+    for start in range(n):  # breadth-first search from each node not reached yet, in node order
+        if want[start] >= 0:
+            continue
+        want[start], todo = parts, deque([start])
+        while todo:
+            for y in near[todo.popleft()]:
+                if want[y] < 0:
+                    want[y] = parts
+                    todo.append(y)
+        parts += 1
+    assert np.array_equal(got, want)
+
+
+def test_a_tip_the_floors_masks_took_joins_its_object_and_takes_its_look():
+    """The cone's tip (its top third, 52 cm tall) carries the floor's instance and class in every frame (the
+    floor's mask and look spilled onto it): once settled it is in the cone's segment and has the cone's class;
+    the floor keeps its own."""
+    m, seq, cone = spilled_map("traffic cone", 0.35, 10.0, "carpet", "floor")
+    floor = object_id(seq, "floor")
+    own, floor_segment = segment_of(m, seq, cone), segment_of(m, seq, floor)
+    segment, label = vertices_of(m, seq, cone, 0.38, 10.0)
+    assert np.mean(segment == floor_segment) > 0.8 and np.mean(label == LIB.index("carpet")) > 0.8
+    _, floor_before = vertices_of(m, seq, floor, -1.0, 10.0)
+
+    done = settle_segments(m)
+
+    segment, label = vertices_of(m, seq, cone, 0.38, 10.0)
+    assert np.mean(segment == own) > 0.9
+    assert np.mean(label == LIB.index("hard_rubber")) > 0.9
+    assert done["joined"] > 0 and done["relooked"] > 0
+    floor_segment_after, floor_after = vertices_of(m, seq, floor, -1.0, 10.0)
+    assert np.mean(floor_after != floor_before) < 0.01
+    assert np.mean(floor_segment_after == floor_segment) > 0.98
+
+
+def test_an_object_the_floors_masks_took_whole_stays_when_it_looks_like_neither():
+    """The same tip in the floor's instance, but seen as metal: not the floor's look spilled, nor the cone's,
+    so it is a thing of its own in the floor's segment, and stays."""
+    m, seq, cone = spilled_map("traffic cone", 0.35, 10.0, "metal", "floor")
+    floor_segment = segment_of(m, seq, object_id(seq, "floor"))
+    settle_segments(m)
+    segment, label = vertices_of(m, seq, cone, 0.38, 10.0)
+    assert np.mean(segment == floor_segment) > 0.8
+    assert np.mean(label == LIB.index("metal")) > 0.8
+
+
+@pytest.mark.parametrize("top, relooked", [(0.07, True), (BAND * VOXEL + 0.02, False)])
+def test_the_floors_look_on_an_objects_base_is_taken_off_unless_it_is_the_objects_own(top, relooked):
+    """The concrete block's pixels between 3 cm above the floor and ``top`` seen as carpet (the floor's look),
+    in its own instance: a part of its band above the floor takes the block's look; the whole band seen so is
+    the block's own look there (an object of the floor's material) and stays. (Vertices on its sides a voxel or
+    two from the voxels they read keep some carpet: heights are taken along the plane's normal.)"""
+    m, seq, block = spilled_map("concrete block", OFF_PLANE * VOXEL, top, "carpet", None)
+    low, high = (OFF_PLANE + 0.5) * VOXEL, min(top, BAND * VOXEL) - 0.005
+    _, label = vertices_of(m, seq, block, low, high)
+    assert np.mean(label == LIB.index("carpet")) > 0.7
+    settle_segments(m)
+    _, label = vertices_of(m, seq, block, low, high)
+    if relooked:
+        assert np.mean(label == LIB.index("concrete")) > 0.8
+    else:
+        assert np.mean(label == LIB.index("carpet")) > 0.7
+
+
+def test_map_sequence_settles_the_segments_once_the_frames_are_fused(monkeypatch):
+    import fusion.pipeline as pipeline
+    from scenes import make_scene
+
+    settled = []
+    monkeypatch.setattr(pipeline, "settle_segments", lambda smap: settled.append(smap) or {})
+    run = pipeline.map_sequence(make_scene("cone", noise=False, frames=3, width=80, height=60),
+                                segmenter="labels", voxel_size=0.04)
+    assert settled == [run.map]
+
+
+def test_the_compiled_surface_voxels_match_the_numpy_reference():
+    from fusion.planes import _surface_voxels
+
+    m, _, _ = spilled_map("traffic cone", 0.35, 10.0, "carpet", "floor")
+    got, want = _surface_voxels(m), _surface_voxels(m, compiled=False)
+    order_got, order_want = np.argsort(got[0]), np.argsort(want[0])
+    assert len(got[0]) > 1000
+    for g, w in zip(got, want):
+        assert np.allclose(g[order_got], w[order_want], atol=1e-6)
