@@ -17,11 +17,14 @@ of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
    object of the floor's material).
 
 Taking a look replaces a voxel's Dirichlet by the mean of its segment's voxels of that look: in 3-D what the
-segmenter does within a mask (``segmentation.regions``: a region's class probabilities averaged). Surface
-voxels are the observed voxels with a segment within a voxel of the surface. Measured on development maps
-(``random:1200-1219`` x 3 realizations of the robot's drags, never the bench's seeds; bench/HISTORY.md):
-correctly seen objects kept 281 -> 284 of 288, spill 0.28 -> 0.69%, camouflaged objects corrected 22 of 66 both;
-development pairs, ice seen as flooring 16 -> 18 of 24, wood seen as rocks 21 of 24 both.
+segmenter does within a mask (``segmentation.regions``: a region's class probabilities averaged). The voxels
+settled are the observed voxels with a segment within ``REACH`` voxels of the surface; heights are taken along
+the plane's normal (``_heights``), and planes are fitted to samples chosen by the voxels' coordinates
+(``_sample``), so one map settles the same whatever order Open3D keeps its blocks in. Chosen on development
+maps (``random:1200-1219`` x 3 realizations of the robot's drags, and the development pairs from seed 16000;
+never the bench's seeds): the ice pair 16 -> 18 of 24, kept and corrected within the realizations' noise
+(281 -> 279-285 of 288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; bench/HISTORY.md has each variant tried
+and the bench's figures.
 """
 from __future__ import annotations
 
@@ -95,8 +98,8 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
         fit = own[np.abs(sdf[own]) <= 1.0]
         if len(fit) < MIN_VOXELS:
             continue
-        centre, normal = fit_plane(vox[fit[::max(1, len(fit) // FIT_SAMPLE)]].astype(np.float64))
-        probe = fit[::max(1, len(fit) // 2000)]
+        centre, normal = fit_plane(vox[_sample(fit, vox, FIT_SAMPLE)].astype(np.float64))
+        probe = _sample(fit, vox, 2000)
         _, grad, ok = sample_tsdf(smap, vox[probe] * vs)  # the TSDF grows toward the cameras
         if np.sum(grad[ok] @ normal) < 0:
             normal = -normal
@@ -150,6 +153,17 @@ def _surface_voxels(smap: "SemanticMap", compiled: bool = True) -> tuple[np.ndar
     look = np.concatenate([smap.read_beta(rows[i:i + CHUNK])[0].argmax(axis=1) for i in range(0, len(rows), CHUNK)]
                           or [np.zeros(0, dtype=np.int64)])
     return rows, vox, seg, sdf, look
+
+
+def _sample(i: np.ndarray, vox: np.ndarray, n: int) -> np.ndarray:
+    """About ``n`` of the voxels ``i``, chosen by their coordinates (a hash), so that the same map gives the same
+    sample whatever order Open3D keeps its blocks in."""
+    step = len(i) // n
+    if step <= 1:
+        return i
+    v = vox[i].astype(np.uint64)
+    mixed = (v[:, 0] * np.uint64(73856093)) ^ (v[:, 1] * np.uint64(19349663)) ^ (v[:, 2] * np.uint64(83492791))
+    return i[mixed % np.uint64(step) == 0]
 
 
 def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.ndarray:

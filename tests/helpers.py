@@ -41,3 +41,11 @@ def canonical(mesh) -> tuple:
     tri = np.sort(rank[mesh.triangles], axis=1)
     tri = tri[np.lexsort(tri.T[::-1])]
     return mesh.vertices[order], tri, {k: v[order] for k, v in mesh.properties.items()}, mesh.colors[order]
+
+
+def world_points(frame, intr) -> np.ndarray:
+    """(H, W, 3) world point of each pixel's depth (a frame with ``depth`` and camera-to-world ``pose``)."""
+    v, u = np.mgrid[:intr.height, :intr.width]
+    z = frame.depth
+    pc = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], -1)
+    return pc @ frame.pose[:3, :3].T + frame.pose[:3, 3]

@@ -10,6 +10,7 @@ import pytest
 
 from fusion import SemanticMap
 from fusion.planes import BAND, OFF_PLANE, fit_plane, settle_segments
+from helpers import world_points
 from inference.library import default_library
 
 LIB = default_library()
@@ -24,12 +25,6 @@ def cone_scene():
     return seq, tuple(seq.frames)
 
 
-def heights(frame, intr) -> np.ndarray:
-    """(H, W) world height (z) of each pixel's surface point."""
-    v, u = np.mgrid[:intr.height, :intr.width]
-    z = frame.depth
-    pc = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], -1)
-    return pc @ frame.pose[:3, :3].T[:, 2] + frame.pose[2, 3]
 
 
 def object_id(seq, name: str) -> int:
@@ -45,7 +40,7 @@ def spilled_map(target: str, low: float, high: float, label: str, instance: str 
     m = SemanticMap(LIB, voxel_size=VOXEL)
     for f in frames:
         labels, inst = f.labels.copy(), f.instances.copy()
-        h = heights(f, seq.intrinsics)
+        h = world_points(f, seq.intrinsics)[..., 2]  # height above the floor
         spill = (inst == obj) & (h > low) & (h < high)
         labels[spill] = LIB.index(label)
         if instance is not None:
@@ -175,3 +170,16 @@ def test_the_compiled_surface_voxels_match_the_numpy_reference():
     assert len(got[0]) > 1000
     for g, w in zip(got, want):
         assert np.allclose(g[order_got], w[order_want], atol=1e-6)
+
+
+def test_a_planes_sample_is_the_same_voxels_in_any_order():
+    """Open3D keeps a map's blocks in another buffer order each time a process loads it: a plane's sample
+    (and so the settled map) must be the same voxels whatever order they come in."""
+    from fusion.planes import _sample
+
+    rng = np.random.default_rng(2)
+    vox = np.unique(rng.integers(-300, 300, (20000, 3)), axis=0)
+    order = rng.permutation(len(vox))
+    a, b = _sample(np.arange(len(vox)), vox, 500), _sample(order, vox, 500)
+    assert 300 < len(a) < 800
+    assert set(a.tolist()) == set(b.tolist())

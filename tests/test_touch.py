@@ -10,6 +10,7 @@ import pytest
 
 from fusion import SemanticMap
 from fusion.segments import MERGE_VOTES, fuse_label, voxel_segments
+from helpers import world_points
 from inference.library import default_library, heldout_samples
 from inference.touch import (TouchModel, agreement, drag_log_evidence, drag_statistics, lag1_correlation,
                              mean_variance_factor, means_log_evidence, segment_posterior, spread_dof,
@@ -222,10 +223,7 @@ def board(frames: int = 12):
 
 
 def world_x(frame, intr) -> np.ndarray:
-    v, u = np.mgrid[:intr.height, :intr.width]
-    z = frame.depth
-    pc = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], -1)
-    return pc @ frame.pose[:3, :3].T[:, 0] + frame.pose[0, 3]
+    return world_points(frame, intr)[..., 0]
 
 
 def object_segments(m: SemanticMap, seq) -> dict[int, np.ndarray]:
