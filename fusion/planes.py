@@ -84,6 +84,7 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
     flat, vox, seg, sdf, look = _surface_voxels(smap)
     if not len(seg):
         return {"joined": 0, "relooked": 0}
+    xyz = tuple(np.ascontiguousarray(vox[:, a], dtype=np.float64) for a in range(3))  # for heights and boxes
     tally = np.bincount(seg)  # segment ids are small (they are handed out one by one)
     ids = np.flatnonzero(tally)
     counts = tally[ids]
@@ -103,16 +104,16 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
         _, grad, ok = sample_tsdf(smap, vox[probe] * vs)  # the TSDF grows toward the cameras
         if np.sum(grad[ok] @ normal) < 0:
             normal = -normal
-        height = _heights(own, centre, normal, vox, sdf)
+        height = _heights(own, centre, normal, xyz, sdf)
         if np.mean(np.abs(height) <= ON_PLANE) < PLANAR_SHARE:
             continue
         planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0)))
-        _join_fringes(own[height > OFF_PLANE], s, centre, normal, vox, sdf, inverse, look, main, counts, new)
+        _join_fringes(own[height > OFF_PLANE], s, centre, normal, vox, xyz, sdf, inverse, look, main, counts, new)
     joined = new != inverse
     main = _main_looks(new, look, len(ids), smap.k)
     relook = joined & (look != main[new])
     for s, centre, normal, lo, hi in planes:
-        relook |= _band_looks(s, centre, normal, lo, hi, vox, sdf, new, look, main)
+        relook |= _band_looks(s, centre, normal, lo, hi, xyz, sdf, new, look, main)
     if joined.any():
         rows = flat[joined]
         values = smap.read_attribute("segment", rows)
@@ -172,7 +173,7 @@ def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.nda
 
 
 def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray,
-                  sdf: np.ndarray, segment: np.ndarray, look: np.ndarray, main: np.ndarray, counts: np.ndarray,
+                  xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray, main: np.ndarray, counts: np.ndarray,
                   new: np.ndarray) -> None:
     """Rule 1 for the planar segment ``s``: its off-plane voxels ``off`` (indices) in connected parts, each
     written into ``new`` as the segment it joins (if any)."""
@@ -181,7 +182,7 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
     if not len(off):
         return
     lo, hi = vox[off].min(axis=0) - 1, vox[off].max(axis=0) + 1
-    box = np.flatnonzero(np.all((vox >= lo) & (vox <= hi), axis=1))  # the voxels that can be off's neighbours
+    box = np.flatnonzero(_in_box(xyz, lo, hi))  # the voxels that can be off's neighbours
     dims = hi - lo + 1
     code = _codes(vox[box] - lo, dims)
     order = np.argsort(code)
@@ -197,7 +198,7 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
     position[off] = np.arange(len(off))
     inner = position[j] >= 0
     part = kernels.connected_parts(len(off), i[inner], position[j[inner]])
-    other = ~inner & (segment[j] != s) & (_heights(j, centre, normal, vox, sdf) > OFF_PLANE)
+    other = ~inner & (segment[j] != s) & (_heights(j, centre, normal, xyz, sdf) > OFF_PLANE)
     if not other.any():
         return
     pair = part[i[other]] * len(counts) + segment[j[other]]
@@ -213,16 +214,17 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
             new[members] = t
 
 
-def _band_looks(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray, vox: np.ndarray,
-                sdf: np.ndarray, segment: np.ndarray, look: np.ndarray, main: np.ndarray) -> np.ndarray:
+def _band_looks(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray,
+                main: np.ndarray) -> np.ndarray:
     """Rule 2 for the planar segment ``s``: (n,) the voxels that take their segment's main look."""
-    n, out = len(main), np.zeros(len(vox), dtype=bool)
+    n, out = len(main), np.zeros(len(sdf), dtype=bool)
     reach = int(np.ceil(BAND))
 
     def in_band(i: np.ndarray) -> np.ndarray:
         i = i[(segment[i] != s) & (main[segment[i]] != main[s])]
-        i = i[np.all((vox[i] >= lo - reach) & (vox[i] <= hi + reach), axis=1)]
-        height = _heights(i, centre, normal, vox, sdf)
+        i = i[_in_box(tuple(c[i] for c in xyz), lo - reach, hi + reach)]
+        height = _heights(i, centre, normal, xyz, sdf)
         return i[(height > OFF_PLANE) & (height <= BAND)]
 
     like = in_band(np.flatnonzero(look == main[s]))
@@ -234,11 +236,22 @@ def _band_looks(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, 
     return out
 
 
-def _heights(i: np.ndarray, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray, sdf: np.ndarray) -> np.ndarray:
+def _heights(i: np.ndarray, centre: np.ndarray, normal: np.ndarray, xyz: tuple[np.ndarray, ...],
+             sdf: np.ndarray) -> np.ndarray:
     """Height (voxels) above the plane (``centre``, unit ``normal`` toward the cameras) of the surface near
-    voxels ``i``: the voxel's own height less its signed distance, as if the surface there were parallel to
-    the plane (exact for the plane's own voxels; for others it errs by at most ``REACH``)."""
-    return (vox[i] - centre) @ normal - sdf[i]
+    voxels ``i`` (their coordinates the columns ``xyz``): the voxel's own height less its signed distance, as if
+    the surface there were parallel to the plane (exact for the plane's own voxels; for others it errs by at
+    most ``REACH``)."""
+    x, y, z = (c[i] for c in xyz)
+    return (x - centre[0]) * normal[0] + (y - centre[1]) * normal[1] + (z - centre[2]) * normal[2] - sdf[i]
+
+
+def _in_box(xyz: tuple[np.ndarray, ...], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether each voxel (its coordinates the columns ``xyz``) lies in the box from ``lo`` to ``hi``."""
+    inside = (xyz[0] >= lo[0]) & (xyz[0] <= hi[0])
+    for a in (1, 2):
+        inside &= (xyz[a] >= lo[a]) & (xyz[a] <= hi[a])
+    return inside
 
 
 def _codes(v: np.ndarray, dims: np.ndarray) -> np.ndarray:
