@@ -96,7 +96,7 @@ class MapRun:
     used: list[int] = field(default_factory=list)
     skipped: list[dict] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(
-        ("io", "segmentation", "fusion", "tracking"), 0.0))
+        ("io", "segmentation", "fusion", "tracking", "settle"), 0.0))
     truth: GroundTruthViews | None = None
     probes: list[dict] = field(default_factory=list)
     source: dict = field(default_factory=dict)

@@ -63,8 +63,8 @@ def fit_plane(points: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, np.ndarr
     """(a point on the plane, its unit normal) fitted to points (n, 3) by least squares (the singular vector of
     the smallest singular value), refitted ``rounds`` times to the points within twice the median distance of
     the last fit, so that an object standing on a floor does not tilt the floor's plane."""
-    keep = np.asarray(points, dtype=np.float64)
-    centre, normal = keep.mean(axis=0), np.array([0.0, 0.0, 1.0])
+    points = np.asarray(points, dtype=np.float64)
+    keep = points
     for _ in range(rounds + 1):
         centre = keep.mean(axis=0)
         normal = np.linalg.svd(keep - centre, full_matrices=False)[2][2]
@@ -173,8 +173,8 @@ def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.nda
 
 
 def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray,
-                  xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray, main: np.ndarray, counts: np.ndarray,
-                  new: np.ndarray) -> None:
+                  xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray,
+                  main: np.ndarray, counts: np.ndarray, new: np.ndarray) -> None:
     """Rule 1 for the planar segment ``s``: its off-plane voxels ``off`` (indices) in connected parts, each
     written into ``new`` as the segment it joins (if any)."""
     from fusion import kernels
