@@ -4,7 +4,8 @@ Geometry is marching cubes on the TSDF: ``fusion.marching.surface`` on a CPU map
 without holding the GIL), Open3D's ``extract_triangle_mesh`` on another device; each vertex then gets the
 point query of ``fusion.query`` (trilinear over the voxels around it): ``label`` (the most likely class;
 a vertex without class evidence in its cell or a step or two along its normal, see ``vertex_query``, is
-``UNKNOWN_LABEL`` 255 with confidence 0, drawn grey),
+``UNKNOWN_LABEL`` 255 with confidence 0, drawn grey, unless a neighbour a few edges away has some:
+``fill_from_neighbours``),
 ``confidence``, ``friction_mean``,
 ``friction_std``, ``entropy`` and ``segment`` (int32: the map segment of the nearest voxel, 0 = none; see
 ``fusion.segments``). Colours: ``class`` (the library colour of the label),
@@ -99,6 +100,7 @@ def extract_mesh(smap: "SemanticMap", color_by: str = "class", weight_threshold:
     props = {"label": label, "confidence": np.where(q.observed, q.confidence, 0.0).astype(np.float32),
              "friction_mean": q.friction_mean,
              "friction_std": q.friction_std, "entropy": q.entropy, "segment": q.segment.astype(np.int32)}
+    fill_from_neighbours(props, vertices, triangles)
     mesh = SemanticMesh(vertices, triangles, rgb, normals, props, rgb)
     return recolor(mesh, color_by, smap.library.colors(), friction_range)
 
@@ -148,6 +150,39 @@ def vertex_query(smap: "SemanticMap", vertices: np.ndarray, normals: np.ndarray 
         for name in fields:
             fields[name][got] = getattr(r, name)[r.observed]
     return QueryResult(**fields)
+
+
+FILL_RINGS = 3
+"""Edges of the mesh across which a vertex without class evidence takes a neighbour's semantics."""
+
+
+def fill_from_neighbours(props: dict[str, np.ndarray], vertices: np.ndarray, triangles: np.ndarray,
+                         rings: int = FILL_RINGS) -> None:
+    """Vertices without class evidence even a few steps along their normals (``vertex_query``; a thin edge or
+    tip whose voxels no pixel's surface point reached) take, ring by ring up to ``rings`` edges out, the
+    semantics (label, confidence, friction, entropy; not the segment, which is the voxels') of their nearest
+    neighbour on the mesh that has some (ties to the lowest coordinates: the choice rests on the geometry only,
+    so float rounding in the beliefs cannot change it), in place. A vertex farther from any evidence stays
+    ``UNKNOWN_LABEL``; a map without class evidence stays without."""
+    unknown = props["label"] == UNKNOWN_LABEL
+    if not unknown.any() or unknown.all():
+        return
+    names = [n for n in PROPERTIES if n != "segment"]
+    for _ in range(rings):
+        u = unknown[triangles]
+        t = triangles[u.any(axis=1) & ~u.all(axis=1)]
+        if not len(t):
+            break
+        edge = np.concatenate([t[:, [a, b]] for a, b in ((0, 1), (1, 2), (2, 0), (1, 0), (2, 1), (0, 2))])
+        edge = edge[~unknown[edge[:, 0]] & unknown[edge[:, 1]]]  # (known source, unknown vertex)
+        src = vertices[edge[:, 0]]
+        length = np.linalg.norm(src - vertices[edge[:, 1]], axis=1)
+        edge = edge[np.lexsort((src[:, 2], src[:, 1], src[:, 0], length, edge[:, 1]))]
+        first = np.r_[True, edge[1:, 1] != edge[:-1, 1]]
+        src, dst = edge[first, 0], edge[first, 1]
+        for name in names:
+            props[name][dst] = props[name][src]
+        unknown[dst] = False
 
 
 def _outside(smap: "SemanticMap") -> np.ndarray:

@@ -5,12 +5,16 @@ lowest centimetres end in the floor's segment or keep the floor's class (the mas
 input size, the classifier's logits too, and a camouflaged object wears its ground's colour, so no edge in the
 image holds them back). Colour cannot tell those voxels apart; the geometry can: they stand off the floor's
 plane. For each segment of at least ``MIN_VOXELS`` surface voxels whose voxels lie on a plane (``PLANAR_SHARE``
-of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
+of them within ``OFF_PLANE`` voxels of the plane ``fit_plane`` gives):
 
 1. its voxels more than ``OFF_PLANE`` voxels off the plane on the cameras' side, in connected parts
    (26-neighbours), each join the other segment whose off-plane voxels they touch most, if the part is at most
-   ``FRINGE_SHARE`` of that segment and at least half of it looks like one of the two segments (a part that
-   looks like neither is an object of its own that the floor's masks took in, and stays);
+   ``FRINGE_SHARE`` of that segment and at least half of it looks like one of the two segments; a part of at
+   least ``MIN_VOXELS`` that joins none is an object standing on the plane that the plane's masks took in
+   whole, and becomes a segment of its own (else no drag could speak for it alone: a camouflaged one wears
+   the plane's look, so it is not even a surface of its own, ``fusion.segments.surface_key``), taking along
+   the voxels of its own look around its base that the plane's segment keeps (``_grow``, when that look is
+   not the plane segment's: the base of a thing of its own colour);
 2. the voxels of the other segments within ``BAND`` voxels above the plane, inside its extent, that look like
    the planar segment while their own segment's main look is another, take their segment's main look, unless
    they are at least half of their segment's voxels in that band (then that look is the object's own: an
@@ -23,8 +27,11 @@ the plane's normal (``_heights``), and planes are fitted to samples chosen by th
 (``_sample``), so one map settles the same whatever order Open3D keeps its blocks in. Chosen on development
 maps (``random:1200-1219`` x 3 realizations of the robot's drags, and the development pairs from seed 16000;
 never the bench's seeds): the ice pair 16 -> 18 of 24, kept and corrected within the realizations' noise
-(281 -> 279-285 of 288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; bench/HISTORY.md has each variant tried
-and the bench's figures.
+(281 -> 279-285 of 288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; then the parts of their own and the
+planes' wider band, on 24 development pairs each (the first realization): ice 13 -> 17 of 24, wood 17 -> 20
+of 23 (with ``fusion.mesh.fill_from_neighbours``), the maps within the drags' noise (kept 279 -> 277-283 of
+288, corrected 23 -> 20-22 of 66, spill 0.81 -> 0.45-0.72%); bench/HISTORY.md has each variant tried and the
+bench's figures.
 """
 from __future__ import annotations
 
@@ -43,11 +50,10 @@ vertices take theirs from voxels up to about this far (a thin tip's fused distan
 MIN_VOXELS = 200
 """Surface voxels a segment needs for its plane to be fitted."""
 PLANAR_SHARE = 0.7
-"""A segment is planar when this share of its surface voxels lies within ``ON_PLANE`` of its plane..."""
-ON_PLANE = 1.0
-"""... voxels."""
+"""A segment is planar when this share of its surface voxels lies within ``OFF_PLANE`` of its plane."""
 OFF_PLANE = 1.5
-"""Voxels off the plane (on the cameras' side) beyond which a voxel does not lie on it."""
+"""Voxels off the plane beyond which a voxel does not lie on it (at 1.0, a floor far from the cameras, its
+fused surface noisy, held 68% of its voxels within it and 90% within 1.5: not a plane)."""
 FRINGE_SHARE = 0.2
 """An off-plane part joins a segment at most this many times its size."""
 BAND = 5.0
@@ -75,15 +81,16 @@ def fit_plane(points: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, np.ndarr
 
 def settle_segments(smap: "SemanticMap") -> dict[str, int]:
     """Settle the map's segments and looks by its planar segments (see the module docstring), in place;
-    returns the voxels that joined another segment and the voxels that took another look."""
+    returns the voxels that joined another segment (a new one included), the voxels that took another look
+    and the segments made."""
     from fusion.query import sample_tsdf
 
     if smap.segments.count == 0:  # no mask stage (``--segmenter none``): nothing to settle
-        return {"joined": 0, "relooked": 0}
+        return {"joined": 0, "relooked": 0, "made": 0}
     vs = smap.settings.voxel_size
     flat, vox, seg, sdf, look = _surface_voxels(smap)
     if not len(seg):
-        return {"joined": 0, "relooked": 0}
+        return {"joined": 0, "relooked": 0, "made": 0}
     xyz = tuple(np.ascontiguousarray(vox[:, a], dtype=np.float64) for a in range(3))  # for heights and boxes
     tally = np.bincount(seg)  # segment ids are small (they are handed out one by one)
     ids = np.flatnonzero(tally)
@@ -93,7 +100,7 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
     inverse = index[seg]
     main = _main_looks(inverse, look, len(ids), smap.k)
     new = inverse.copy()  # segments as indices into ids
-    planes = []
+    planes, loose = [], []
     for s in np.flatnonzero(counts >= MIN_VOXELS)[np.argsort(-counts[counts >= MIN_VOXELS], kind="stable")]:
         own = np.flatnonzero(inverse == s)
         fit = own[np.abs(sdf[own]) <= 1.0]
@@ -105,10 +112,15 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
         if np.sum(grad[ok] @ normal) < 0:
             normal = -normal
         height = _heights(own, centre, normal, xyz, sdf)
-        if np.mean(np.abs(height) <= ON_PLANE) < PLANAR_SHARE:
+        if np.mean(np.abs(height) <= OFF_PLANE) < PLANAR_SHARE:
             continue
         planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0)))
-        _join_fringes(own[height > OFF_PLANE], s, centre, normal, vox, xyz, sdf, inverse, look, main, counts, new)
+        loose += [_grow(m, s, vox, xyz, new, look, main, smap.k) for m in _join_fringes(
+            own[height > OFF_PLANE], s, centre, normal, vox, xyz, sdf, inverse, look, main, counts, new, smap.k)]
+    if loose:
+        for j, members in enumerate(loose):
+            new[members] = len(ids) + j
+        ids = np.concatenate([ids, smap.segments.new_ids(len(loose))])
     joined = new != inverse
     main = _main_looks(new, look, len(ids), smap.k)
     relook = joined & (look != main[new])
@@ -127,7 +139,7 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
             mean += smap.read_beta(like[i:i + CHUNK])[0].sum(axis=0, dtype=np.float64)
         rows = flat[todo[new[todo] == t]]
         smap.write_beta(rows, np.repeat((mean / len(like)).astype(np.float32)[None], len(rows), axis=0))
-    return {"joined": int(joined.sum()), "relooked": int(len(todo))}
+    return {"joined": int(joined.sum()), "relooked": int(len(todo)), "made": len(loose)}
 
 
 def _surface_voxels(smap: "SemanticMap", compiled: bool = True) -> tuple[np.ndarray, ...]:
@@ -174,44 +186,68 @@ def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.nda
 
 def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray,
                   xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray,
-                  main: np.ndarray, counts: np.ndarray, new: np.ndarray) -> None:
+                  main: np.ndarray, counts: np.ndarray, new: np.ndarray, k: int) -> list[np.ndarray]:
     """Rule 1 for the planar segment ``s``: its off-plane voxels ``off`` (indices) in connected parts, each
-    written into ``new`` as the segment it joins (if any)."""
+    written into ``new`` as the segment it joins (if any); returns the parts of at least ``MIN_VOXELS`` that
+    join none (indices)."""
     from fusion import kernels
 
     if not len(off):
-        return
-    lo, hi = vox[off].min(axis=0) - 1, vox[off].max(axis=0) + 1
-    box = np.flatnonzero(_in_box(xyz, lo, hi))  # the voxels that can be off's neighbours
+        return []
+    i, j = _neighbours(off, vox, xyz)
+    position = np.full(len(vox), -1, dtype=np.int64)
+    position[off] = np.arange(len(off))
+    inner = position[j] >= 0
+    part = kernels.connected_parts(len(off), i[inner], position[j[inner]])
+    other = ~inner & (segment[j] != s) & (_heights(j, centre, normal, xyz, sdf) > OFF_PLANE)
+    size = np.bincount(part, minlength=len(off))
+    pair = part[i[other]] * len(counts) + segment[j[other]]
+    pairs, touches = np.unique(pair, return_counts=True)
+    parts, segs = np.divmod(pairs, len(counts))
+    best = np.lexsort((-touches, parts))
+    best = best[np.r_[True, parts[best][1:] != parts[best][:-1]]] if len(pairs) else best
+    joined = np.zeros(len(size), dtype=bool)
+    for p, t in zip(parts[best].tolist(), segs[best].tolist()):
+        members = off[part == p]
+        alike = (look[members] == main[t]) | (look[members] == main[s])
+        if size[p] <= FRINGE_SHARE * counts[t] and np.mean(alike) >= 0.5:
+            new[members] = t
+            joined[p] = True
+    return [off[part == p] for p in np.flatnonzero(~joined & (size >= MIN_VOXELS))]
+
+
+def _grow(members: np.ndarray, s: int, vox: np.ndarray, xyz: tuple[np.ndarray, ...], segment: np.ndarray,
+          look: np.ndarray, main: np.ndarray, k: int, rounds: int = 3) -> np.ndarray:
+    """A loose part ``members`` of the planar segment ``s`` with the neighbours of its own main look that
+    ``s`` keeps (its rim within ``OFF_PLANE`` of the plane), ``rounds`` voxels out, when that look is not ``s``'s."""
+    own = np.bincount(look[members], minlength=k).argmax()
+    if own == main[s]:
+        return members
+    frontier, taken = members, members
+    for _ in range(rounds):
+        _, j = _neighbours(frontier, vox, xyz)
+        j = np.unique(j[(segment[j] == s) & (look[j] == own)])
+        frontier = np.setdiff1d(j, taken)
+        if not len(frontier):
+            break
+        taken = np.concatenate([taken, frontier])
+    return taken
+
+
+def _neighbours(a: np.ndarray, vox: np.ndarray, xyz: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j): the pairs of voxels ``a[i]`` and ``j`` (indices) that are 26-neighbours."""
+    lo, hi = vox[a].min(axis=0) - 1, vox[a].max(axis=0) + 1
+    box = np.flatnonzero(_in_box(xyz, lo, hi))  # the voxels that can be a's neighbours
     dims = hi - lo + 1
     code = _codes(vox[box] - lo, dims)
     order = np.argsort(code)
     code, box = code[order], box[order]
     offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
     offsets = offsets[np.any(offsets != 0, axis=1)]
-    q = _codes(vox[off][:, None, :] - lo + offsets[None], dims)
+    q = _codes(vox[a][:, None, :] - lo + offsets[None], dims)
     at = np.minimum(np.searchsorted(code, q), len(code) - 1)
     hit = code[at] == q
-    i = np.repeat(np.arange(len(off)), len(offsets))[hit.ravel()]
-    j = box[at[hit]]
-    position = np.full(len(vox), -1, dtype=np.int64)
-    position[off] = np.arange(len(off))
-    inner = position[j] >= 0
-    part = kernels.connected_parts(len(off), i[inner], position[j[inner]])
-    other = ~inner & (segment[j] != s) & (_heights(j, centre, normal, xyz, sdf) > OFF_PLANE)
-    if not other.any():
-        return
-    pair = part[i[other]] * len(counts) + segment[j[other]]
-    pairs, touches = np.unique(pair, return_counts=True)
-    parts, segs = np.divmod(pairs, len(counts))
-    best = np.lexsort((-touches, parts))
-    best = best[np.r_[True, parts[best][1:] != parts[best][:-1]]]
-    size = np.bincount(part, minlength=len(off))
-    for p, t in zip(parts[best].tolist(), segs[best].tolist()):
-        members = off[part == p]
-        alike = (look[members] == main[t]) | (look[members] == main[s])
-        if size[p] <= FRINGE_SHARE * counts[t] and np.mean(alike) >= 0.5:
-            new[members] = t
+    return np.repeat(np.arange(len(a)), len(offsets))[hit.ravel()], box[at[hit]]
 
 
 def _band_looks(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray,

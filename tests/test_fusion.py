@@ -537,6 +537,42 @@ def test_a_vertex_without_class_evidence_is_unknown_grey_with_confidence_zero():
     assert known.mean() > 0.99 and seen.properties["confidence"][known].min() > 0
 
 
+def test_a_vertex_without_class_evidence_takes_its_nearest_neighbours_semantics_a_few_edges_out():
+    """A strip of triangles, vertices 0..11 along x: vertex 0 seen as class 3, vertex 11 as class 5, the rest
+    without evidence. Ring by ring they take the semantics of a neighbour that has some; after one ring, two
+    vertices from each end; after ``FILL_RINGS``, all; the segment stays each vertex's own. Of two known
+    neighbours, the nearer gives."""
+    from fusion.mesh import FILL_RINGS, PROPERTIES, fill_from_neighbours
+
+    def unknown(n):
+        props = {p: np.zeros(n, dtype=np.float32) for p in PROPERTIES}
+        props["label"] = np.full(n, UNKNOWN_LABEL, dtype=np.uint8)
+        props["segment"] = np.arange(n, dtype=np.int32)
+        return props
+
+    n = 12
+    x = np.repeat(np.arange(n // 2), 2).astype(np.float32)
+    vertices = np.column_stack([x, np.tile([0.0, 1.0], n // 2), np.zeros(n)]).astype(np.float32)
+    triangles = np.array([[i, i + 1, i + 2] for i in range(n - 2)], dtype=np.int32)  # each vertex 1-2 edges on
+    props = unknown(n)
+    props["label"][[0, n - 1]] = [3, 5]
+    props["confidence"][[0, n - 1]] = [0.6, 0.9]
+    props["friction_mean"][[0, n - 1]] = [0.3, 0.7]
+    fill_from_neighbours(props, vertices, triangles, rings=1)
+    assert props["label"].tolist() == [3, 3, 3] + [UNKNOWN_LABEL] * 6 + [5, 5, 5]
+    assert props["friction_mean"][[1, 2, 9, 10]].tolist() == pytest.approx([0.3, 0.3, 0.7, 0.7])
+    assert props["confidence"][[1, 2, 9, 10]].tolist() == pytest.approx([0.6, 0.6, 0.9, 0.9])
+    assert props["segment"].tolist() == list(range(n))
+    fill_from_neighbours(props, vertices, triangles, rings=FILL_RINGS)
+    assert (props["label"] != UNKNOWN_LABEL).all()
+
+    fan = np.array([[0, 0, 0], [1, 0, 0], [0, 3, 0]], dtype=np.float32)
+    props = unknown(3)
+    props["label"][[1, 2]] = [5, 3]
+    fill_from_neighbours(props, fan, np.array([[0, 1, 2]], dtype=np.int32))
+    assert props["label"][0] == 5
+
+
 def test_ply_is_readable_by_open3d_pyvista_and_read_ply(tmp_path):
     import pyvista as pv
     mesh = clean_map().extract_mesh()

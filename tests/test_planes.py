@@ -183,3 +183,40 @@ def test_a_planes_sample_is_the_same_voxels_in_any_order():
     a, b = _sample(np.arange(len(vox)), vox, 500), _sample(order, vox, 500)
     assert 300 < len(a) < 800
     assert set(a.tolist()) == set(b.tolist())
+
+
+def test_an_object_the_floors_masks_took_in_whole_becomes_a_segment_of_its_own():
+    """The concrete block in the floor's instance and seen as the floor (carpet) in every frame: its own look
+    and mask never reach the map, so no drag could tell it from the floor; standing off the floor's plane and
+    touching no other segment, it becomes a segment of its own (its look stays: only touch can change it), and
+    the floor keeps the rest."""
+    m, seq, block = spilled_map("concrete block", -1.0, 10.0, "carpet", "floor")
+    floor_segment = segment_of(m, seq, object_id(seq, "floor"))
+    top = (OFF_PLANE + 0.5) * VOXEL
+    segment, _ = vertices_of(m, seq, block, top, 10.0)
+    assert np.mean(segment == floor_segment) > 0.9
+
+    settle_segments(m)
+
+    segment, label = vertices_of(m, seq, block, top, 10.0)
+    assert np.mean(segment != floor_segment) > 0.9
+    assert len(np.unique(segment)) <= 3 and np.bincount(segment).max() > 0.8 * len(segment)
+    assert np.mean(label == LIB.index("carpet")) > 0.9
+    floor_segment_after, _ = vertices_of(m, seq, object_id(seq, "floor"), -1.0, 10.0)
+    assert np.mean(floor_segment_after == floor_segment) > 0.98
+
+
+def test_an_object_of_its_own_look_in_the_floors_segment_takes_its_base_along():
+    """The block in the floor's instance but seen as concrete: the part off the floor's plane becomes a segment
+    of its own, and the block's base within ``OFF_PLANE`` of the floor, of the block's look, comes with it (a
+    drag on the new segment then speaks for the whole block)."""
+    m, seq, block = spilled_map("concrete block", -1.0, 10.0, "concrete", "floor")
+    floor_segment = segment_of(m, seq, object_id(seq, "floor"))
+
+    settle_segments(m)
+
+    own = segment_of(m, seq, block)
+    assert own != floor_segment
+    segment, label = vertices_of(m, seq, block, 0.005, OFF_PLANE * VOXEL)
+    concrete = label == LIB.index("concrete")
+    assert concrete.mean() > 0.5 and np.mean(segment[concrete] == own) > 0.9
