@@ -5,7 +5,7 @@ lowest centimetres end in the floor's segment or keep the floor's class (the mas
 input size, the classifier's logits too, and a camouflaged object wears its ground's colour, so no edge in the
 image holds them back). Colour cannot tell those voxels apart; the geometry can: they stand off the floor's
 plane. For each segment of at least ``MIN_VOXELS`` surface voxels whose voxels lie on a plane (``PLANAR_SHARE``
-of them within ``OFF_PLANE`` voxels of the plane ``fit_plane`` gives):
+of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
 
 1. its voxels more than ``OFF_PLANE`` voxels off the plane on the cameras' side, in connected parts
    (26-neighbours), each join the other segment whose off-plane voxels they touch most, if the part is at most
@@ -27,8 +27,7 @@ the plane's normal (``_heights``), and planes are fitted to samples chosen by th
 (``_sample``), so one map settles the same whatever order Open3D keeps its blocks in. Chosen on development
 maps (``random:1200-1219`` x 3 realizations of the robot's drags, and the development pairs from seed 16000;
 never the bench's seeds): the ice pair 16 -> 18 of 24, kept and corrected within the realizations' noise
-(281 -> 279-285 of 288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; then the parts of their own and the
-planes' wider band, on 24 development pairs each (the first realization): ice 13 -> 17 of 24, wood 17 -> 20
+(281 -> 279-285 of 288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; then the parts of their own, on 24 development pairs each (the first realization): ice 13 -> 17 of 24, wood 17 -> 20
 of 23 (with ``fusion.mesh.fill_from_neighbours``), the maps within the drags' noise (kept 279 -> 277-283 of
 288, corrected 23 -> 20-22 of 66, spill 0.81 -> 0.45-0.72%); bench/HISTORY.md has each variant tried and the
 bench's figures.
@@ -50,10 +49,12 @@ vertices take theirs from voxels up to about this far (a thin tip's fused distan
 MIN_VOXELS = 200
 """Surface voxels a segment needs for its plane to be fitted."""
 PLANAR_SHARE = 0.7
-"""A segment is planar when this share of its surface voxels lies within ``OFF_PLANE`` of its plane."""
+"""A segment is planar when this share of its surface voxels lies within ``ON_PLANE`` of its plane..."""
+ON_PLANE = 1.0
+"""... voxels (at 1.5, the room's labels map lost 0.7% of its vertices' true labels to the segments it then
+found planar)."""
 OFF_PLANE = 1.5
-"""Voxels off the plane beyond which a voxel does not lie on it (at 1.0, a floor far from the cameras, its
-fused surface noisy, held 68% of its voxels within it and 90% within 1.5: not a plane)."""
+"""Voxels off the plane (on the cameras' side) beyond which a voxel does not lie on it."""
 FRINGE_SHARE = 0.2
 """An off-plane part joins a segment at most this many times its size."""
 BAND = 5.0
@@ -112,18 +113,19 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
         if np.sum(grad[ok] @ normal) < 0:
             normal = -normal
         height = _heights(own, centre, normal, xyz, sdf)
-        if np.mean(np.abs(height) <= OFF_PLANE) < PLANAR_SHARE:
+        if np.mean(np.abs(height) <= ON_PLANE) < PLANAR_SHARE:
             continue
         planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0)))
         loose += [_grow(m, s, vox, xyz, new, look, main, smap.k) for m in _join_fringes(
             own[height > OFF_PLANE], s, centre, normal, vox, xyz, sdf, inverse, look, main, counts, new, smap.k)]
-    if loose:
-        for j, members in enumerate(loose):
-            new[members] = len(ids) + j
-        ids = np.concatenate([ids, smap.segments.new_ids(len(loose))])
+    made = np.zeros(len(new), dtype=bool)
+    for j, members in enumerate(loose):
+        new[members] = len(ids) + j
+        made[members] = True
+    ids = np.concatenate([ids, smap.segments.new_ids(len(loose))])
     joined = new != inverse
     main = _main_looks(new, look, len(ids), smap.k)
-    relook = joined & (look != main[new])
+    relook = joined & (look != main[new]) & ~made  # a part of its own may hold more than one thing
     for s, centre, normal, lo, hi in planes:
         relook |= _band_looks(s, centre, normal, lo, hi, xyz, sdf, new, look, main)
     if joined.any():
