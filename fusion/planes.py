@@ -14,7 +14,8 @@ of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
    whole, and becomes a segment of its own (else no drag could speak for it alone: a camouflaged one wears
    the plane's look, so it is not even a surface of its own, ``fusion.segments.surface_key``), taking along
    the voxels of its own look around its base that the plane's segment keeps (``_grow``, when that look is
-   not the plane segment's: the base of a thing of its own colour);
+   not the plane segment's: the base of a thing of its own colour); its voxels keep their looks (such a part
+   may hold more than one thing);
 2. the voxels of the other segments within ``BAND`` voxels above the plane, inside its extent, that look like
    the planar segment while their own segment's main look is another, take their segment's main look, unless
    they are at least half of their segment's voxels in that band (then that look is the object's own: an
