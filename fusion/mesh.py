@@ -168,9 +168,10 @@ def fill_from_neighbours(props: dict[str, np.ndarray], vertices: np.ndarray, tri
     if not unknown.any() or unknown.all():
         return
     names = [n for n in PROPERTIES if n != "segment"]
+    near = triangles[unknown[triangles].any(axis=1)]  # the only triangles with an edge to fill across
     for _ in range(rings):
-        u = unknown[triangles]
-        t = triangles[u.any(axis=1) & ~u.all(axis=1)]
+        u = unknown[near]
+        t = near[u.any(axis=1) & ~u.all(axis=1)]
         if not len(t):
             break
         edge = np.concatenate([t[:, [a, b]] for a, b in ((0, 1), (1, 2), (2, 0), (1, 0), (2, 1), (0, 2))])
