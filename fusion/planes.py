@@ -118,7 +118,7 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
             continue
         planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0)))
         loose += [_grow(m, s, vox, xyz, new, look, main, smap.k) for m in _join_fringes(
-            own[height > OFF_PLANE], s, centre, normal, vox, xyz, sdf, inverse, look, main, counts, new, smap.k)]
+            own[height > OFF_PLANE], s, centre, normal, vox, xyz, sdf, inverse, look, main, counts, new)]
     made = np.zeros(len(new), dtype=bool)
     for j, members in enumerate(loose):
         new[members] = len(ids) + j
@@ -189,7 +189,7 @@ def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.nda
 
 def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray,
                   xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray,
-                  main: np.ndarray, counts: np.ndarray, new: np.ndarray, k: int) -> list[np.ndarray]:
+                  main: np.ndarray, counts: np.ndarray, new: np.ndarray) -> list[np.ndarray]:
     """Rule 1 for the planar segment ``s``: its off-plane voxels ``off`` (indices) in connected parts, each
     written into ``new`` as the segment it joins (if any); returns the parts of at least ``MIN_VOXELS`` that
     join none (indices)."""
@@ -204,6 +204,7 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
     part = kernels.connected_parts(len(off), i[inner], position[j[inner]])
     other = ~inner & (segment[j] != s) & (_heights(j, centre, normal, xyz, sdf) > OFF_PLANE)
     size = np.bincount(part, minlength=len(off))
+    members_of = np.split(off[np.argsort(part, kind="stable")], np.cumsum(size)[:-1])  # each part's, in order
     pair = part[i[other]] * len(counts) + segment[j[other]]
     pairs, touches = np.unique(pair, return_counts=True)
     parts, segs = np.divmod(pairs, len(counts))
@@ -211,18 +212,19 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
     best = best[np.r_[True, parts[best][1:] != parts[best][:-1]]] if len(pairs) else best
     joined = np.zeros(len(size), dtype=bool)
     for p, t in zip(parts[best].tolist(), segs[best].tolist()):
-        members = off[part == p]
+        members = members_of[p]
         alike = (look[members] == main[t]) | (look[members] == main[s])
         if size[p] <= FRINGE_SHARE * counts[t] and np.mean(alike) >= 0.5:
             new[members] = t
             joined[p] = True
-    return [off[part == p] for p in np.flatnonzero(~joined & (size >= MIN_VOXELS))]
+    return [members_of[p] for p in np.flatnonzero(~joined & (size >= MIN_VOXELS))]
 
 
 def _grow(members: np.ndarray, s: int, vox: np.ndarray, xyz: tuple[np.ndarray, ...], segment: np.ndarray,
           look: np.ndarray, main: np.ndarray, k: int, rounds: int = 3) -> np.ndarray:
-    """A loose part ``members`` of the planar segment ``s`` with the neighbours of its own main look that
-    ``s`` keeps (its rim within ``OFF_PLANE`` of the plane), ``rounds`` voxels out, when that look is not ``s``'s."""
+    """A loose part ``members`` of the planar segment ``s`` with the voxels of its own main look that ``s``
+    keeps, ``rounds`` 26-neighbour steps out (its base, within ``OFF_PLANE`` of the plane), when that look is
+    not ``s``'s."""
     own = np.bincount(look[members], minlength=k).argmax()
     if own == main[s]:
         return members

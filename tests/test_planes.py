@@ -123,7 +123,8 @@ def test_a_tip_the_floors_masks_took_joins_its_object_and_takes_its_look():
 
 def test_an_object_the_floors_masks_took_whole_stays_when_it_looks_like_neither():
     """The same tip in the floor's instance, but seen as metal: not the floor's look spilled, nor the cone's,
-    so it is a thing of its own in the floor's segment, and stays."""
+    so it joins neither; under ``MIN_VOXELS`` at this voxel size, it is no segment of its own either, and stays
+    in the floor's with its look."""
     m, seq, cone = spilled_map("traffic cone", 0.35, 10.0, "metal", "floor")
     floor_segment = segment_of(m, seq, object_id(seq, "floor"))
     settle_segments(m)
@@ -220,3 +221,26 @@ def test_an_object_of_its_own_look_in_the_floors_segment_takes_its_base_along():
     segment, label = vertices_of(m, seq, block, 0.005, OFF_PLANE * VOXEL)
     concrete = label == LIB.index("concrete")
     assert concrete.mean() > 0.5 and np.mean(segment[concrete] == own) > 0.9
+
+
+def test_two_objects_the_floors_masks_took_in_become_two_segments():
+    """The concrete block and the plywood crate both in the floor's instance and look: each off-plane part is its
+    own object, so each becomes a segment of its own, and neither holds the other's voxels."""
+    seq, frames = cone_scene()
+    floor, block, crate = (object_id(seq, n) for n in ("floor", "concrete block", "plywood crate"))
+    m = SemanticMap(LIB, voxel_size=VOXEL)
+    for f in frames:
+        labels, inst = f.labels.copy(), f.instances.copy()
+        taken = np.isin(inst, [block, crate])
+        labels[taken], inst[taken] = LIB.index("carpet"), floor
+        m.integrate(f.depth, f.color, labels, seq.intrinsics, f.pose, instances=inst)
+    floor_segment = segment_of(m, seq, floor)
+
+    done = settle_segments(m)
+
+    top = (OFF_PLANE + 0.5) * VOXEL
+    (a, _), (b, _) = vertices_of(m, seq, block, top, 10.0), vertices_of(m, seq, crate, top, 10.0)
+    sa, sb = int(np.bincount(a).argmax()), int(np.bincount(b).argmax())
+    assert done["made"] >= 2 and len({sa, sb, floor_segment}) == 3
+    assert np.mean(a == sa) > 0.8 and np.mean(b == sb) > 0.8
+    assert not np.isin(b, sa).any() and not np.isin(a, sb).any()
