@@ -9,14 +9,18 @@ of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
 
 1. its voxels more than ``OFF_PLANE`` voxels off the plane on the cameras' side, in connected parts
    (26-neighbours), each join the other segment whose off-plane voxels they touch most, if the part is at most
-   ``FRINGE_SHARE`` of that segment and at least half of it looks like one of the two segments; a part of at
+   ``FRINGE_SHARE`` of that segment or meets it along a seam (``SEAM``: the other half of one object, which the
+   plane's masks took), and at least half of it looks like one of the two segments; a part of at
    least ``MIN_VOXELS`` that joins none is an object standing on the plane that the plane's masks took in
    whole, and becomes a segment of its own (else no drag could speak for it alone: a camouflaged one wears
    the plane's look, so it is not even a surface of its own, ``fusion.segments.surface_key``), taking along
    the voxels of its own look around its base that the plane's segment keeps (``_grow``, when that look is
    not the plane segment's: the base of a thing of its own colour); its voxels keep their looks (such a part
    may hold more than one thing);
-2. the voxels of the other segments within ``BAND`` voxels above the plane, inside its extent, that look like
+2. its voxels between ``BASE_LOW`` and ``OFF_PLANE`` above the plane that touch another segment's voxels just
+   off it, and those touching them, join that segment (``_bases``): the lowest centimetre of what stands on the
+   plane, whose voxels the plane's masks took and whose vertices otherwise read the plane's belief;
+3. the voxels of the other segments within ``BAND`` voxels above the plane, inside its extent, that look like
    the planar segment while their own segment's main look is another, take their segment's main look, unless
    they are at least half of their segment's voxels in that band (then that look is the object's own: an
    object of the floor's material).
@@ -30,8 +34,9 @@ maps (``random:1200-1219`` x 3 realizations of the robot's drags, and the develo
 never the bench's seeds): the ice pair 16 -> 18 of 24, kept and corrected within the realizations' noise
 (281 -> 279-285 of 288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; then the parts of their own, on 24 development pairs each (the first realization): ice 13 -> 17 of 24, wood 17 -> 20
 of 23 (with ``fusion.mesh.fill_from_neighbours``), the maps within the drags' noise (kept 279 -> 277-283 of
-288, corrected 23 -> 20-22 of 66, spill 0.81 -> 0.45-0.72%); bench/HISTORY.md has each variant tried and the
-bench's figures.
+288, corrected 23 -> 20-22 of 66, spill 0.81 -> 0.45-0.72%); then the seams and the bases (rule 2): ice 17 ->
+19 of 24, wood 20 of 23, the maps' kept 279 -> 282 of 288, corrected 20 -> 22 of 66, spill 0.61 -> 0.58%;
+bench/HISTORY.md has each variant tried and the bench's figures.
 """
 from __future__ import annotations
 
@@ -57,7 +62,16 @@ found planar)."""
 OFF_PLANE = 1.5
 """Voxels off the plane (on the cameras' side) beyond which a voxel does not lie on it."""
 FRINGE_SHARE = 0.2
-"""An off-plane part joins a segment at most this many times its size."""
+"""An off-plane part joins a segment at most this many times its size..."""
+SEAM = 10.0
+"""... or of any size when they meet along a seam: at least this many touching voxel pairs per square root of
+the smaller one's voxels (a seam's length over the square root of an area; development maps: halves of one
+object 25-86, another object touching 0.5-4)."""
+BASE_LOW = 0.5
+"""Voxels above a plane beyond which (up to ``OFF_PLANE``) the plane's voxels that touch an object standing on
+it are that object's base (rule 2)..."""
+BASE_ROUNDS = 2
+"""... taken this many 26-neighbour steps from the object's voxels."""
 BAND = 5.0
 """Voxels above a plane within which another segment's voxels that look like the plane's segment take their
 own segment's look."""
@@ -102,6 +116,7 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
     inverse = index[seg]
     main = _main_looks(inverse, look, len(ids), smap.k)
     new = inverse.copy()  # segments as indices into ids
+    near = _Neighbours(vox)
     planes, loose = [], []
     for s in np.flatnonzero(counts >= MIN_VOXELS)[np.argsort(-counts[counts >= MIN_VOXELS], kind="stable")]:
         own = np.flatnonzero(inverse == s)
@@ -116,18 +131,20 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
         height = _heights(own, centre, normal, xyz, sdf)
         if np.mean(np.abs(height) <= ON_PLANE) < PLANAR_SHARE:
             continue
-        planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0)))
-        loose += [_grow(m, s, vox, xyz, new, look, main, smap.k) for m in _join_fringes(
-            own[height > OFF_PLANE], s, centre, normal, vox, xyz, sdf, inverse, look, main, counts, new)]
+        planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0), own, height))
+        loose += [_grow(m, s, near, new, look, main, smap.k) for m in _join_fringes(
+            own[height > OFF_PLANE], s, centre, normal, near, xyz, sdf, inverse, look, main, counts, new)]
     made = np.zeros(len(new), dtype=bool)
     for j, members in enumerate(loose):
         new[members] = len(ids) + j
         made[members] = True
     ids = np.concatenate([ids, smap.segments.new_ids(len(loose))])
+    for s, centre, normal, lo, hi, own, height in planes:
+        _bases(s, centre, normal, lo, hi, own, height, near, xyz, sdf, new, len(ids))
     joined = new != inverse
     main = _main_looks(new, look, len(ids), smap.k)
     relook = joined & (look != main[new]) & ~made  # a part of its own may hold more than one thing
-    for s, centre, normal, lo, hi in planes:
+    for s, centre, normal, lo, hi, _, _ in planes:
         relook |= _band_looks(s, centre, normal, lo, hi, xyz, sdf, new, look, main)
     if joined.any():
         rows = flat[joined]
@@ -187,7 +204,28 @@ def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.nda
     return np.bincount(segment * k + look, minlength=n * k).reshape(n, k).argmax(axis=1)
 
 
-def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, vox: np.ndarray,
+class _Neighbours:
+    """26-neighbour look-ups among the surface voxels ``vox`` (n, 3): their codes sorted once per settling."""
+
+    OFFSETS = np.array([o for o in np.ndindex(3, 3, 3) if o != (1, 1, 1)], dtype=np.int64) - 1
+
+    def __init__(self, vox: np.ndarray) -> None:
+        self.lo = vox.min(axis=0) - 1 if len(vox) else np.zeros(3, dtype=np.int64)
+        self.dims = (vox.max(axis=0) + 2 - self.lo) if len(vox) else np.ones(3, dtype=np.int64)
+        self.vox = vox
+        code = _codes(vox - self.lo, self.dims)
+        self.order = np.argsort(code)  # codes are unique
+        self.code = code[self.order]
+
+    def __call__(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(i, j): the pairs of voxels ``a[i]`` and ``j`` (indices) that are 26-neighbours."""
+        q = _codes(self.vox[a][:, None, :] - self.lo + self.OFFSETS[None], self.dims)
+        at = np.minimum(np.searchsorted(self.code, q), len(self.code) - 1)
+        hit = self.code[at] == q
+        return np.repeat(np.arange(len(a)), len(self.OFFSETS))[hit.ravel()], self.order[at[hit]]
+
+
+def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, near: _Neighbours,
                   xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray,
                   main: np.ndarray, counts: np.ndarray, new: np.ndarray) -> list[np.ndarray]:
     """Rule 1 for the planar segment ``s``: its off-plane voxels ``off`` (indices) in connected parts, each
@@ -197,8 +235,8 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
 
     if not len(off):
         return []
-    i, j = _neighbours(off, vox, xyz)
-    position = np.full(len(vox), -1, dtype=np.int64)
+    i, j = near(off)
+    position = np.full(len(sdf), -1, dtype=np.int64)
     position[off] = np.arange(len(off))
     inner = position[j] >= 0
     part = kernels.connected_parts(len(off), i[inner], position[j[inner]])
@@ -211,17 +249,18 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
     best = np.lexsort((-touches, parts))
     best = best[np.r_[True, parts[best][1:] != parts[best][:-1]]] if len(pairs) else best
     joined = np.zeros(len(size), dtype=bool)
-    for p, t in zip(parts[best].tolist(), segs[best].tolist()):
+    for p, t, n in zip(parts[best].tolist(), segs[best].tolist(), touches[best].tolist()):
         members = members_of[p]
         alike = (look[members] == main[t]) | (look[members] == main[s])
-        if size[p] <= FRINGE_SHARE * counts[t] and np.mean(alike) >= 0.5:
+        seam = n >= SEAM * np.sqrt(min(size[p], counts[t]))
+        if (size[p] <= FRINGE_SHARE * counts[t] or seam) and np.mean(alike) >= 0.5:
             new[members] = t
             joined[p] = True
     return [members_of[p] for p in np.flatnonzero(~joined & (size >= MIN_VOXELS))]
 
 
-def _grow(members: np.ndarray, s: int, vox: np.ndarray, xyz: tuple[np.ndarray, ...], segment: np.ndarray,
-          look: np.ndarray, main: np.ndarray, k: int, rounds: int = 3) -> np.ndarray:
+def _grow(members: np.ndarray, s: int, near: _Neighbours, segment: np.ndarray, look: np.ndarray,
+          main: np.ndarray, k: int, rounds: int = 3) -> np.ndarray:
     """A loose part ``members`` of the planar segment ``s`` with the voxels of its own main look that ``s``
     keeps, ``rounds`` 26-neighbour steps out (its base, within ``OFF_PLANE`` of the plane), when that look is
     not ``s``'s."""
@@ -230,7 +269,7 @@ def _grow(members: np.ndarray, s: int, vox: np.ndarray, xyz: tuple[np.ndarray, .
         return members
     frontier, taken = members, members
     for _ in range(rounds):
-        _, j = _neighbours(frontier, vox, xyz)
+        _, j = near(frontier)
         j = np.unique(j[(segment[j] == s) & (look[j] == own)])
         frontier = np.setdiff1d(j, taken)
         if not len(frontier):
@@ -239,26 +278,37 @@ def _grow(members: np.ndarray, s: int, vox: np.ndarray, xyz: tuple[np.ndarray, .
     return taken
 
 
-def _neighbours(a: np.ndarray, vox: np.ndarray, xyz: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """(i, j): the pairs of voxels ``a[i]`` and ``j`` (indices) that are 26-neighbours."""
-    lo, hi = vox[a].min(axis=0) - 1, vox[a].max(axis=0) + 1
-    box = np.flatnonzero(_in_box(xyz, lo, hi))  # the voxels that can be a's neighbours
-    dims = hi - lo + 1
-    code = _codes(vox[box] - lo, dims)
-    order = np.argsort(code)
-    code, box = code[order], box[order]
-    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    offsets = offsets[np.any(offsets != 0, axis=1)]
-    q = _codes(vox[a][:, None, :] - lo + offsets[None], dims)
-    at = np.minimum(np.searchsorted(code, q), len(code) - 1)
-    hit = code[at] == q
-    return np.repeat(np.arange(len(a)), len(offsets))[hit.ravel()], box[at[hit]]
+def _bases(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray, own: np.ndarray,
+           height: np.ndarray, near: _Neighbours, xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray,
+           n: int) -> None:
+    """Rule 2 for the planar segment ``s``: its voxels between ``BASE_LOW`` and ``OFF_PLANE`` above the plane
+    (``own`` and their ``height``) that touch another segment's voxels just off the plane, and then those
+    touching them (``BASE_ROUNDS`` steps), are that segment's base: each is written into ``segment`` as the
+    segment of the most voxels it touches (ties: the lowest index of ``n``)."""
+    base = np.zeros(len(sdf), dtype=bool)
+    base[own[(height > BASE_LOW) & (height <= OFF_PLANE)]] = True
+    if not base.any():
+        return
+    box = np.flatnonzero(_in_box(xyz, lo - 2, hi + 2) & (segment != s))
+    h = _heights(box, centre, normal, xyz, sdf)
+    frontier = box[(h > OFF_PLANE) & (h <= OFF_PLANE + 2.0)]  # a 26-neighbour rises at most ~1.7 voxels
+    for _ in range(BASE_ROUNDS):
+        if not len(frontier):
+            break
+        i, j = near(frontier)
+        keep = base[j] & (segment[j] == s)
+        pair, votes = np.unique(j[keep] * n + segment[frontier[i[keep]]], return_counts=True)
+        voxel, seg = np.divmod(pair, n)
+        best = np.lexsort((seg, -votes, voxel))  # per voxel: most votes, then the lowest segment
+        best = best[np.r_[True, voxel[best][1:] != voxel[best][:-1]]] if len(pair) else best
+        segment[voxel[best]] = seg[best]
+        frontier = voxel[best]
 
 
 def _band_looks(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                 xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray,
                 main: np.ndarray) -> np.ndarray:
-    """Rule 2 for the planar segment ``s``: (n,) the voxels that take their segment's main look."""
+    """Rule 3 for the planar segment ``s``: (n,) the voxels that take their segment's main look."""
     n, out = len(main), np.zeros(len(sdf), dtype=bool)
     reach = int(np.ceil(BAND))
 

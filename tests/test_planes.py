@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fusion import SemanticMap
-from fusion.planes import BAND, OFF_PLANE, fit_plane, settle_segments
+from fusion.planes import BAND, BASE_LOW, OFF_PLANE, fit_plane, settle_segments
 from helpers import world_points
 from inference.library import default_library
 
@@ -244,3 +244,50 @@ def test_two_objects_the_floors_masks_took_in_become_two_segments():
     assert done["made"] >= 2 and len({sa, sb, floor_segment}) == 3
     assert np.mean(a == sa) > 0.8 and np.mean(b == sb) > 0.8
     assert not np.isin(b, sa).any() and not np.isin(a, sb).any()
+
+
+def test_the_half_of_an_object_the_floors_masks_took_joins_the_other_half():
+    """The concrete block's lower half in the floor's instance (its own look), its upper half its own: the
+    lower half, as large as the upper, is no fringe of it, but the two meet along the block's whole girth, so it
+    joins the upper half's segment rather than becoming a segment of its own (a drag on either half then speaks
+    for the whole block; vertices a voxel from the floor's plane read some of the floor's voxels)."""
+    m, seq, block = spilled_map("concrete block", -1.0, 0.1, "concrete", "floor")
+    upper = segment_of_between(m, seq, block, 0.14, 10.0)
+    segment, _ = vertices_of(m, seq, block, (OFF_PLANE + 0.5) * VOXEL, 0.08)
+    assert np.mean(segment == upper) < 0.1
+
+    done = settle_segments(m)
+
+    segment, label = vertices_of(m, seq, block, (OFF_PLANE + 0.5) * VOXEL, 0.08)
+    assert np.mean(segment == m.segments.resolve(np.array([upper]))[0]) > 0.8
+    assert np.mean(label == LIB.index("concrete")) > 0.9
+    assert done["made"] == 0
+
+
+def segment_of_between(m: SemanticMap, seq, obj: int, low: float, high: float) -> int:
+    """The segment most of object ``obj``'s vertices between heights ``low`` and ``high`` carry."""
+    segment, _ = vertices_of(m, seq, obj, low, high)
+    return int(np.bincount(segment).argmax())
+
+
+def test_an_objects_base_within_a_voxel_of_the_floor_joins_the_object():
+    """The concrete block's pixels up to ``OFF_PLANE`` voxels above the floor in the floor's instance and look:
+    its voxels there lie within ``OFF_PLANE`` of the floor's plane, so rule 1 leaves them; those above
+    ``BASE_LOW`` touch the block's voxels just off the plane, and join the block's segment and take its look,
+    so most of the block's side there reads the block (vertices under a voxel up read the floor's voxels
+    too); the floor's own vertices stay the floor's."""
+    low, high = BASE_LOW * VOXEL + 0.005, OFF_PLANE * VOXEL
+    m, seq, block = spilled_map("concrete block", -1.0, high, "carpet", "floor")
+    floor = object_id(seq, "floor")
+    own, floor_segment = segment_of(m, seq, block), segment_of(m, seq, floor)
+    segment, label = vertices_of(m, seq, block, low, high)
+    assert np.mean(segment == own) < 0.1 and np.mean(label == LIB.index("concrete")) < 0.1
+    _, floor_before = vertices_of(m, seq, floor, -1.0, 10.0)
+
+    settle_segments(m)
+
+    segment, label = vertices_of(m, seq, block, low, high)
+    assert np.mean(segment == own) > 0.6 and np.mean(label == LIB.index("concrete")) > 0.6
+    floor_segment_after, floor_after = vertices_of(m, seq, floor, -1.0, 10.0)
+    assert np.mean(floor_after != floor_before) < 0.01
+    assert np.mean(floor_segment_after == floor_segment) > 0.98
