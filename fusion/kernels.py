@@ -756,6 +756,71 @@ def connected_parts(n, a, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def voxel_neighbours(vox, rows, a, offsets, table, low, dims, res, slot, label, differ):  # pragma: no cover
+    """(i, j): the pairs of voxels ``a[i]`` and ``j`` (indices into ``vox`` (n, 3), their grid ``rows``)
+    ``offsets`` (m, 3) apart, for ``fusion.seams.VoxelIndex``; only those whose ``label`` differs when
+    ``differ``. A neighbour in the voxel's own block is its row plus the offset's; one in another block has its
+    row from ``table`` (each block's buffer index, -1 where none, over the box of blocks from ``low`` with
+    ``dims``, z fastest: ``SemanticMap.block_table``); its index comes from ``slot`` (each grid row's voxel,
+    -1 where none or past its end)."""
+    r3 = res * res * res
+    i_out = np.empty(max(a.shape[0], 16), dtype=np.int64)
+    j_out = np.empty_like(i_out)
+    total = 0
+    for ii in range(a.shape[0]):
+        v = a[ii]
+        x0, y0, z0 = vox[v, 0], vox[v, 1], vox[v, 2]
+        bx0, by0, bz0 = x0 // res, y0 // res, z0 // res
+        lx, ly, lz = x0 - bx0 * res, y0 - by0 * res, z0 - bz0 * res
+        for k in range(offsets.shape[0]):
+            ox, oy, oz = offsets[k, 0], offsets[k, 1], offsets[k, 2]
+            nx, ny, nz = lx + ox, ly + oy, lz + oz
+            if 0 <= nx < res and 0 <= ny < res and 0 <= nz < res:  # in the voxel's own block
+                row = rows[v] + ox + res * oy + res * res * oz
+            else:
+                bx, by, bz = bx0 - low[0], by0 - low[1], bz0 - low[2]
+                if nx < 0:
+                    bx -= 1
+                    nx += res
+                elif nx >= res:
+                    bx += 1
+                    nx -= res
+                if ny < 0:
+                    by -= 1
+                    ny += res
+                elif ny >= res:
+                    by += 1
+                    ny -= res
+                if nz < 0:
+                    bz -= 1
+                    nz += res
+                elif nz >= res:
+                    bz += 1
+                    nz -= res
+                if bx < 0 or by < 0 or bz < 0 or bx >= dims[0] or by >= dims[1] or bz >= dims[2]:
+                    continue
+                block = table[(bx * dims[1] + by) * dims[2] + bz]
+                if block < 0:
+                    continue
+                row = block * r3 + nx + res * ny + res * res * nz
+            if row >= slot.shape[0]:
+                continue
+            w = slot[row]
+            if w < 0 or (differ and label[w] == label[v]):
+                continue
+            if total == i_out.shape[0]:  # grow the output
+                i_new = np.empty(2 * total, dtype=np.int64)
+                j_new = np.empty(2 * total, dtype=np.int64)
+                i_new[:total] = i_out
+                j_new[:total] = j_out
+                i_out, j_out = i_new, j_new
+            i_out[total] = ii
+            j_out[total] = w
+            total += 1
+    return i_out[:total].copy(), j_out[:total].copy()
+
+
+@njit(cache=True, nogil=True)
 def voxel_rows(voxels, table, low, dims, res):  # pragma: no cover - compiled
     """``fusion.integrate._voxel_rows`` by its dense table: the grid row of each integer voxel (3, n), from
     ``table`` (the row of each block's first voxel, -res^3 where the frame has no block) over the box of

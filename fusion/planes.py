@@ -9,8 +9,8 @@ of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
 
 1. its voxels more than ``OFF_PLANE`` voxels off the plane on the cameras' side, in connected parts
    (26-neighbours), each join the other segment whose off-plane voxels they touch most, if the part is at most
-   ``FRINGE_SHARE`` of that segment or meets it along a seam (``SEAM``: the other half of one object, which the
-   plane's masks took), and at least half of it looks like one of the two segments; a part of at
+   ``FRINGE_SHARE`` of that segment or meets it along a seam (``fusion.seams.SEAM``: the other half of one
+   object, which the plane's masks took), and at least half of it looks like one of the two segments; a part of at
    least ``MIN_VOXELS`` that joins none is an object standing on the plane that the plane's masks took in
    whole, and becomes a segment of its own (else no drag could speak for it alone: a camouflaged one wears
    the plane's look, so it is not even a surface of its own, ``fusion.segments.surface_key``), taking along
@@ -27,16 +27,17 @@ of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
 
 Taking a look replaces a voxel's Dirichlet by the mean of its segment's voxels of that look: in 3-D what the
 segmenter does within a mask (``segmentation.regions``: a region's class probabilities averaged). The voxels
-settled are the observed voxels with a segment within ``REACH`` voxels of the surface; heights are taken along
-the plane's normal (``_heights``), and planes are fitted to samples chosen by the voxels' coordinates
-(``_sample``), so one map settles the same whatever order Open3D keeps its blocks in. Chosen on development
-maps (``random:1200-1219`` x 3 realizations of the robot's drags, and the development pairs from seed 16000;
-never the bench's seeds): the ice pair 16 -> 18 of 24, kept and corrected within the realizations' noise
-(281 -> 279-285 of 288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; then the parts of their own, on 24 development pairs each (the first realization): ice 13 -> 17 of 24, wood 17 -> 20
-of 23 (with ``fusion.mesh.fill_from_neighbours``), the maps within the drags' noise (kept 279 -> 277-283 of
-288, corrected 23 -> 20-22 of 66, spill 0.81 -> 0.45-0.72%); then the seams and the bases (rule 2): ice 17 ->
-19 of 24, wood 20 of 23, the maps' kept 279 -> 282 of 288, corrected 20 -> 22 of 66, spill 0.61 -> 0.58%;
-bench/HISTORY.md has each variant tried and the bench's figures.
+settled are the observed voxels with a segment within ``REACH`` voxels of the surface; heights are taken along the
+plane's normal (``_heights``), and planes are fitted to samples chosen by the voxels' coordinates (``_sample``),
+so one map settles the same whatever order Open3D keeps its blocks in. Chosen on development maps
+(``random:1200-1219`` x 3 realizations of the robot's drags, and the development pairs from seed 16000; never the
+bench's seeds): the ice pair 16 -> 18 of 24, kept and corrected within the realizations' noise (281 -> 279-285 of
+288, 22 -> 20-23 of 66), spill 0.28 -> 0.6-0.8%; then the parts of their own, on 24 development pairs each (the
+first realization): ice 13 -> 17 of 24, wood 17 -> 20 of 23 (with ``fusion.mesh.fill_from_neighbours``), the maps
+within the drags' noise (kept 279 -> 277-283 of 288, corrected 23 -> 20-22 of 66, spill 0.81 -> 0.45-0.72%); then
+the seams and the bases (rule 2): ice 17 -> 19 of 24, wood 20 of 23, the maps' kept 279 -> 282 of 288, corrected
+20 -> 22 of 66, spill 0.61 -> 0.58%; bench/HISTORY.md has each variant tried and the bench's figures. Last,
+segments that meet along a seam merge (``fusion.seams``).
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fusion.seams import SEAM, VoxelIndex, merge_along_seams
 from fusion.segments import voxel_segments
 
 if TYPE_CHECKING:
@@ -62,11 +64,7 @@ found planar)."""
 OFF_PLANE = 1.5
 """Voxels off the plane (on the cameras' side) beyond which a voxel does not lie on it."""
 FRINGE_SHARE = 0.2
-"""An off-plane part joins a segment at most this many times its size..."""
-SEAM = 10.0
-"""... or of any size when they meet along a seam: at least this many touching voxel pairs per square root of
-the smaller one's voxels (a seam's length over the square root of an area; development maps: halves of one
-object 25-86, another object touching 0.5-4)."""
+"""An off-plane part joins a segment at most this many times its size, or of any size along a seam."""
 BASE_LOW = 0.5
 """Voxels above a plane beyond which (up to ``OFF_PLANE``) the plane's voxels that touch an object standing on
 it are that object's base (rule 2)..."""
@@ -98,15 +96,15 @@ def fit_plane(points: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, np.ndarr
 def settle_segments(smap: "SemanticMap") -> dict[str, int]:
     """Settle the map's segments and looks by its planar segments (see the module docstring), in place;
     returns the voxels that joined another segment (a new one included), the voxels that took another look
-    and the segments made."""
+    the segments made and the merges along seams (``fusion.seams``)."""
     from fusion.query import sample_tsdf
 
     if smap.segments.count == 0:  # no mask stage (``--segmenter none``): nothing to settle
-        return {"joined": 0, "relooked": 0, "made": 0}
+        return {"joined": 0, "relooked": 0, "made": 0, "merged": 0}
     vs = smap.settings.voxel_size
     flat, vox, seg, sdf, look = _surface_voxels(smap)
     if not len(seg):
-        return {"joined": 0, "relooked": 0, "made": 0}
+        return {"joined": 0, "relooked": 0, "made": 0, "merged": 0}
     xyz = tuple(np.ascontiguousarray(vox[:, a], dtype=np.float64) for a in range(3))  # for heights and boxes
     tally = np.bincount(seg)  # segment ids are small (they are handed out one by one)
     ids = np.flatnonzero(tally)
@@ -116,7 +114,7 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
     inverse = index[seg]
     main = _main_looks(inverse, look, len(ids), smap.k)
     new = inverse.copy()  # segments as indices into ids
-    near = _Neighbours(vox)
+    index = VoxelIndex(smap, vox, flat)
     planes, loose = [], []
     for s in np.flatnonzero(counts >= MIN_VOXELS)[np.argsort(-counts[counts >= MIN_VOXELS], kind="stable")]:
         own = np.flatnonzero(inverse == s)
@@ -132,15 +130,15 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
         if np.mean(np.abs(height) <= ON_PLANE) < PLANAR_SHARE:
             continue
         planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0), own, height))
-        loose += [_grow(m, s, near, new, look, main, smap.k) for m in _join_fringes(
-            own[height > OFF_PLANE], s, centre, normal, near, xyz, sdf, inverse, look, main, counts, new)]
+        loose += [_grow(m, s, index, new, look, main, smap.k) for m in _join_fringes(
+            own[height > OFF_PLANE], s, centre, normal, index, xyz, sdf, inverse, look, main, counts, new)]
     made = np.zeros(len(new), dtype=bool)
     for j, members in enumerate(loose):
         new[members] = len(ids) + j
         made[members] = True
     ids = np.concatenate([ids, smap.segments.new_ids(len(loose))])
     for s, centre, normal, lo, hi, own, height in planes:
-        _bases(s, centre, normal, lo, hi, own, height, near, xyz, sdf, new, len(ids))
+        _bases(s, centre, normal, lo, hi, own, height, index, xyz, sdf, new, len(ids))
     joined = new != inverse
     main = _main_looks(new, look, len(ids), smap.k)
     relook = joined & (look != main[new]) & ~made  # a part of its own may hold more than one thing
@@ -159,7 +157,13 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
             mean += smap.read_beta(like[i:i + CHUNK])[0].sum(axis=0, dtype=np.float64)
         rows = flat[todo[new[todo] == t]]
         smap.write_beta(rows, np.repeat((mean / len(like)).astype(np.float32)[None], len(rows), axis=0))
-    return {"joined": int(joined.sum()), "relooked": int(len(todo)), "made": len(loose)}
+    fitted = {s: (centre, normal) for s, centre, normal, *_ in planes}
+
+    def height(p: int, i: np.ndarray) -> np.ndarray | None:
+        return _heights(i, *fitted[p], xyz, sdf) if p in fitted else None
+
+    merged = merge_along_seams(smap, index, new, ids, main, height)
+    return {"joined": int(joined.sum()), "relooked": int(len(todo)), "made": len(loose), "merged": merged}
 
 
 def _surface_voxels(smap: "SemanticMap", compiled: bool = True) -> tuple[np.ndarray, ...]:
@@ -204,28 +208,7 @@ def _main_looks(segment: np.ndarray, look: np.ndarray, n: int, k: int) -> np.nda
     return np.bincount(segment * k + look, minlength=n * k).reshape(n, k).argmax(axis=1)
 
 
-class _Neighbours:
-    """26-neighbour look-ups among the surface voxels ``vox`` (n, 3): their codes sorted once per settling."""
-
-    OFFSETS = np.array([o for o in np.ndindex(3, 3, 3) if o != (1, 1, 1)], dtype=np.int64) - 1
-
-    def __init__(self, vox: np.ndarray) -> None:
-        self.lo = vox.min(axis=0) - 1 if len(vox) else np.zeros(3, dtype=np.int64)
-        self.dims = (vox.max(axis=0) + 2 - self.lo) if len(vox) else np.ones(3, dtype=np.int64)
-        self.vox = vox
-        code = _codes(vox - self.lo, self.dims)
-        self.order = np.argsort(code)  # codes are unique
-        self.code = code[self.order]
-
-    def __call__(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(i, j): the pairs of voxels ``a[i]`` and ``j`` (indices) that are 26-neighbours."""
-        q = _codes(self.vox[a][:, None, :] - self.lo + self.OFFSETS[None], self.dims)
-        at = np.minimum(np.searchsorted(self.code, q), len(self.code) - 1)
-        hit = self.code[at] == q
-        return np.repeat(np.arange(len(a)), len(self.OFFSETS))[hit.ravel()], self.order[at[hit]]
-
-
-def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, near: _Neighbours,
+def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarray, index: VoxelIndex,
                   xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray, look: np.ndarray,
                   main: np.ndarray, counts: np.ndarray, new: np.ndarray) -> list[np.ndarray]:
     """Rule 1 for the planar segment ``s``: its off-plane voxels ``off`` (indices) in connected parts, each
@@ -235,7 +218,7 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
 
     if not len(off):
         return []
-    i, j = near(off)
+    i, j = index.neighbours(off)
     position = np.full(len(sdf), -1, dtype=np.int64)
     position[off] = np.arange(len(off))
     inner = position[j] >= 0
@@ -259,7 +242,7 @@ def _join_fringes(off: np.ndarray, s: int, centre: np.ndarray, normal: np.ndarra
     return [members_of[p] for p in np.flatnonzero(~joined & (size >= MIN_VOXELS))]
 
 
-def _grow(members: np.ndarray, s: int, near: _Neighbours, segment: np.ndarray, look: np.ndarray,
+def _grow(members: np.ndarray, s: int, index: VoxelIndex, segment: np.ndarray, look: np.ndarray,
           main: np.ndarray, k: int, rounds: int = 3) -> np.ndarray:
     """A loose part ``members`` of the planar segment ``s`` with the voxels of its own main look that ``s``
     keeps, ``rounds`` 26-neighbour steps out (its base, within ``OFF_PLANE`` of the plane), when that look is
@@ -269,7 +252,7 @@ def _grow(members: np.ndarray, s: int, near: _Neighbours, segment: np.ndarray, l
         return members
     frontier, taken = members, members
     for _ in range(rounds):
-        _, j = near(frontier)
+        _, j = index.neighbours(frontier)
         j = np.unique(j[(segment[j] == s) & (look[j] == own)])
         frontier = np.setdiff1d(j, taken)
         if not len(frontier):
@@ -279,7 +262,7 @@ def _grow(members: np.ndarray, s: int, near: _Neighbours, segment: np.ndarray, l
 
 
 def _bases(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray, own: np.ndarray,
-           height: np.ndarray, near: _Neighbours, xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray,
+           height: np.ndarray, index: VoxelIndex, xyz: tuple[np.ndarray, ...], sdf: np.ndarray, segment: np.ndarray,
            n: int) -> None:
     """Rule 2 for the planar segment ``s``: its voxels between ``BASE_LOW`` and ``OFF_PLANE`` above the plane
     (``own`` and their ``height``) that touch another segment's voxels just off the plane, and then those
@@ -295,7 +278,7 @@ def _bases(s: int, centre: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: n
     for _ in range(BASE_ROUNDS):
         if not len(frontier):
             break
-        i, j = near(frontier)
+        i, j = index.neighbours(frontier)
         keep = base[j] & (segment[j] == s)
         pair, votes = np.unique(j[keep] * n + segment[frontier[i[keep]]], return_counts=True)
         voxel, seg = np.divmod(pair, n)
