@@ -755,6 +755,16 @@ def connected_parts(n, a, b):  # pragma: no cover - compiled
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _carry(n, res):  # pragma: no cover - compiled
+    """(block step, coordinate within the block) of a voxel's local coordinate ``n`` one step out of [0, res)."""
+    if n < 0:
+        return -1, n + res
+    if n >= res:
+        return 1, n - res
+    return 0, n
+
+
 @njit(cache=True, nogil=True)
 def voxel_neighbours(vox, rows, a, offsets, table, low, dims, res, slot, label, differ):  # pragma: no cover
     """(i, j): the pairs of voxels ``a[i]`` and ``j`` (indices into ``vox`` (n, 3), their grid ``rows``)
@@ -774,29 +784,13 @@ def voxel_neighbours(vox, rows, a, offsets, table, low, dims, res, slot, label, 
         lx, ly, lz = x0 - bx0 * res, y0 - by0 * res, z0 - bz0 * res
         for k in range(offsets.shape[0]):
             ox, oy, oz = offsets[k, 0], offsets[k, 1], offsets[k, 2]
-            nx, ny, nz = lx + ox, ly + oy, lz + oz
-            if 0 <= nx < res and 0 <= ny < res and 0 <= nz < res:  # in the voxel's own block
+            cx, nx = _carry(lx + ox, res)
+            cy, ny = _carry(ly + oy, res)
+            cz, nz = _carry(lz + oz, res)
+            if cx == 0 and cy == 0 and cz == 0:  # in the voxel's own block
                 row = rows[v] + ox + res * oy + res * res * oz
             else:
-                bx, by, bz = bx0 - low[0], by0 - low[1], bz0 - low[2]
-                if nx < 0:
-                    bx -= 1
-                    nx += res
-                elif nx >= res:
-                    bx += 1
-                    nx -= res
-                if ny < 0:
-                    by -= 1
-                    ny += res
-                elif ny >= res:
-                    by += 1
-                    ny -= res
-                if nz < 0:
-                    bz -= 1
-                    nz += res
-                elif nz >= res:
-                    bz += 1
-                    nz -= res
+                bx, by, bz = bx0 + cx - low[0], by0 + cy - low[1], bz0 + cz - low[2]
                 if bx < 0 or by < 0 or bz < 0 or bx >= dims[0] or by >= dims[1] or bz >= dims[2]:
                     continue
                 block = table[(bx * dims[1] + by) * dims[2] + bz]
