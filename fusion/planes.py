@@ -5,7 +5,7 @@ lowest centimetres end in the floor's segment or keep the floor's class (the mas
 input size, the classifier's logits too, and a camouflaged object wears its ground's colour, so no edge in the
 image holds them back). Colour cannot tell those voxels apart; the geometry can: they stand off the floor's
 plane. For each segment of at least ``MIN_VOXELS`` surface voxels whose voxels lie on a plane (``PLANAR_SHARE``
-of them within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
+of those within a voxel of the surface within ``ON_PLANE`` voxels of the plane ``fit_plane`` gives):
 
 1. its voxels more than ``OFF_PLANE`` voxels off the plane on the cameras' side, in connected parts
    (26-neighbours), each join the other segment whose off-plane voxels they touch most, if the part is at most
@@ -36,8 +36,9 @@ bench's seeds): the ice pair 16 -> 18 of 24, kept and corrected within the reali
 first realization): ice 13 -> 17 of 24, wood 17 -> 20 of 23 (with ``fusion.mesh.fill_from_neighbours``), the maps
 within the drags' noise (kept 279 -> 277-283 of 288, corrected 23 -> 20-22 of 66, spill 0.81 -> 0.45-0.72%); then
 the seams and the bases (rule 2): ice 17 -> 19 of 24, wood 20 of 23, the maps' kept 279 -> 282 of 288, corrected
-20 -> 22 of 66, spill 0.61 -> 0.58%; bench/HISTORY.md has each variant tried and the bench's figures. Last,
-segments that meet along a seam merge (``fusion.seams``).
+20 -> 22 of 66, spill 0.61 -> 0.58%; then the planar test over the voxels nearest the surface: two objects in
+noisy floors 0 -> 84% and 50 -> 87%, no count moved, spill 0.51 -> 0.43%; bench/HISTORY.md has each variant
+tried and the bench's figures. Last, segments that meet along a seam merge (``fusion.seams``).
 """
 from __future__ import annotations
 
@@ -56,8 +57,13 @@ REACH = 2.0
 vertices take theirs from voxels up to about this far (a thin tip's fused distances are smeared)."""
 MIN_VOXELS = 200
 """Surface voxels a segment needs for its plane to be fitted."""
-PLANAR_SHARE = 0.7
-"""A segment is planar when this share of its surface voxels lies within ``ON_PLANE`` of its plane..."""
+PLANAR_SHARE = 0.75
+"""A segment is planar when this share of its voxels within a voxel of the surface (those its plane is fitted
+to, whose heights err least) lies within ``ON_PLANE`` of its plane... Counted over all its surface voxels at
+0.7, whose heights err by up to ``REACH`` where the fused surface is noisy, two development floors (68% within a
+voxel) were no planes and the objects their masks took stayed in them (ice 0 and 50% after touch; 84 and 87%
+now); at 0.7 over these voxels a wall of the room (73%) became one, and the room's labels map lost 0.5% of its
+vertices' true labels."""
 ON_PLANE = 1.0
 """... voxels (at 1.5, the room's labels map lost 0.7% of its vertices' true labels to the segments it then
 found planar)."""
@@ -126,9 +132,9 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
         _, grad, ok = sample_tsdf(smap, vox[probe] * vs)  # the TSDF grows toward the cameras
         if np.sum(grad[ok] @ normal) < 0:
             normal = -normal
-        height = _heights(own, centre, normal, xyz, sdf)
-        if np.mean(np.abs(height) <= ON_PLANE) < PLANAR_SHARE:
+        if np.mean(np.abs(_heights(fit, centre, normal, xyz, sdf)) <= ON_PLANE) < PLANAR_SHARE:
             continue
+        height = _heights(own, centre, normal, xyz, sdf)
         planes.append((s, centre, normal, vox[own].min(axis=0), vox[own].max(axis=0), own, height))
         loose += [_grow(m, s, index, new, look, main, smap.k) for m in _join_fringes(
             own[height > OFF_PLANE], s, centre, normal, index, xyz, sdf, inverse, look, main, counts, new)]

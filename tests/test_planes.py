@@ -291,3 +291,40 @@ def test_an_objects_base_within_a_voxel_of_the_floor_joins_the_object():
     floor_segment_after, floor_after = vertices_of(m, seq, floor, -1.0, 10.0)
     assert np.mean(floor_after != floor_before) < 0.01
     assert np.mean(floor_segment_after == floor_segment) > 0.98
+
+
+@pytest.fixture(scope="module")
+def noisy_floor_map():
+    """``random:18160`` (a development scene, never the bench's) mapped with the bundled models, unsettled: its
+    floor's fused surface is noisy far from the cameras, and the floor's masks took in an ice rock that looks
+    like flooring."""
+    import fusion.pipeline as pipeline
+    from scenes import make_scene
+    from segmentation import Segmenter
+
+    seq = make_scene("random:18160", noise=True, frames=40, width=320, height=240)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pipeline, "settle_segments", lambda smap: {})
+        run = pipeline.map_sequence(seq, segmenter=Segmenter.from_default(LIB), library=LIB, voxel_size=0.01)
+    return run.map, seq
+
+
+def test_a_floor_whose_fused_surface_is_noisy_is_still_a_plane(noisy_floor_map):
+    """Of the floor's voxels within 2 of its surface, about two thirds lie within a voxel of its plane (their
+    heights, through the signed distance, err by up to 2 where the surface is noisy); of those within 1, which
+    the plane is fitted to, more than three quarters do. So it is a plane, and the rock the floor's masks took
+    in leaves the floor's segment (for the sliver of a segment of its own it meets along a seam)."""
+    m, seq = noisy_floor_map
+    rock = next(o["id"] for o in seq.instances if o["name"] == "rock 3")
+    mesh = m.extract_mesh()
+    _, inst, dist = seq.scene.closest(mesh.vertices)
+    segment = m.segments.resolve(mesh.properties["segment"])
+    on_rock, on_floor = (inst == rock) & (dist < 0.01), (inst == object_id(seq, "floor")) & (dist < 0.01)
+    floor = np.bincount(segment[on_floor]).argmax()
+    assert np.mean(segment[on_rock] == floor) > 0.9
+
+    done = settle_segments(m)
+
+    mesh = m.extract_mesh()
+    segment = m.segments.resolve(mesh.properties["segment"])
+    assert done["joined"] > 1000 and np.mean(segment[on_rock] == floor) < 0.2
