@@ -3,7 +3,8 @@
 ``touch_segments`` decides from the map only (never from ground truth), the same for one map and one random
 generator whatever order Open3D keeps the map's blocks in: every segment of at least
 ``min_segment_voxels`` observed voxels gets ``DRAGS`` drags at random voxels of it within a voxel of
-the surface and inside it (no surface voxel of another segment or look within the contact radius: ``_Interior``),
+the surface and inside it (no surface voxel of another segment or look within the contact radius:
+``inside_surfaces``),
 each moved onto the surface by the probe. The drags are spread over the segment's surfaces (its
 voxels by the class vision sees, ``fusion.segments.surface_key``: what one drag speaks for) of that size too,
 largest first, one each in turn, so a mask that took in a second object's look still has it touched; a
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fusion.seams import VoxelIndex
 from fusion.segments import surface_key, voxel_segments
 from inference.dirichlet import class_probabilities
 
@@ -96,15 +98,17 @@ def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.ra
     size = min_segment_voxels(len(seg))
     surface = np.abs(smap.read_attribute("tsdf", flat)[:, 0] * smap.settings.sdf_trunc) <= smap.settings.voxel_size
     look = class_probabilities(smap.read_beta(flat)[0].astype(np.float64)).argmax(axis=1)
-    inner = _Interior(voxels[surface], surface_key(seg, look)[surface],
-                      int(np.ceil(smap.settings.contact_radius / smap.settings.voxel_size)))
+    inside = np.zeros(len(seg), dtype=bool)
+    reach = int(np.ceil(smap.settings.contact_radius / smap.settings.voxel_size))
+    index = VoxelIndex(smap, voxels[surface], flat[surface])
+    inside[surface] = inside_surfaces(index, surface_key(seg, look)[surface], reach)
     out = []
     for s in ids[counts >= size].tolist():
         in_segment = np.flatnonzero(seg == s)
         for group, wanted in _surfaces(look[in_segment], surface[in_segment], size, drags):
             hits = 0
             picks = in_segment[group[rng.permutation(len(group))]]
-            for v in inner.first(voxels[picks], surface_key(seg[picks], look[picks]), ATTEMPTS * wanted):
+            for v in first_inside(voxels[picks], inside[picks], ATTEMPTS * wanted):
                 point = v * smap.settings.voxel_size
                 r = smap.probe_point(point, friction_at(point, rng))
                 if r.hit:
@@ -115,44 +119,20 @@ def touch_segments(smap: "SemanticMap", friction_at: Callable[[np.ndarray, np.ra
     return out
 
 
-class _Interior:
-    """Which surface voxels lie inside their surface: every near-surface voxel of a segment within ``reach``
-    voxels of them (a contact's radius) is of the same surface (``surface_key``). A contact at a surface's
-    edge touches what lies beside it as often as the surface (a box's base meets the floor it stands on,
-    where masks and vision bleed onto the floor), and its friction then speaks for the wrong surface."""
+def inside_surfaces(index: VoxelIndex, keys: np.ndarray, reach: int) -> np.ndarray:
+    """(n,) which of ``index``'s surface voxels lie inside their surface: no surface voxel of another surface
+    (``keys``, ``surface_key``) within ``reach`` voxels of them (a contact's radius). A contact at a surface's
+    edge touches what lies beside it as often as the surface (a box's base meets the floor it stands on, where
+    masks and vision bleed onto the floor), and its friction then speaks for the wrong surface."""
+    span = np.arange(-reach, reach + 1)
+    cube = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
+    return ~index.beside_other(keys, cube[(cube ** 2).sum(axis=1) <= reach * reach])
 
-    def __init__(self, voxels: np.ndarray, keys: np.ndarray, reach: int) -> None:
-        span = np.arange(-reach, reach + 1)
-        cube = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
-        self.offsets = cube[(cube ** 2).sum(axis=1) <= reach * reach]
-        self.lo = voxels.min(axis=0) - reach if len(voxels) else np.zeros(3, dtype=np.int64)
-        self.dims = (voxels.max(axis=0) + reach + 1 - self.lo) if len(voxels) else np.ones(3, dtype=np.int64)
-        codes = self._code(voxels)
-        order = np.argsort(codes)
-        self.codes, self.keys = codes[order], keys[order]
 
-    def _code(self, voxels: np.ndarray) -> np.ndarray:
-        v = voxels - self.lo
-        return (v[..., 0] * self.dims[1] + v[..., 1]) * self.dims[2] + v[..., 2]
-
-    def inside(self, voxels: np.ndarray, keys: np.ndarray) -> np.ndarray:
-        """(n,) whether each voxel (n, 3) has only voxels of its surface ``keys`` (n,) among the surface voxels
-        near it."""
-        codes = self._code(voxels[:, None, :] + self.offsets[None])
-        at = np.minimum(np.searchsorted(self.codes, codes), len(self.codes) - 1)
-        found = self.codes[at] == codes
-        return ~np.any(found & (self.keys[at] != keys[:, None]), axis=1)
-
-    def first(self, voxels: np.ndarray, keys: np.ndarray, n: int, chunk: int = 64) -> np.ndarray:
-        """The first ``n`` of ``voxels`` (in order; their surfaces ``keys``) that lie inside their surface; the
-        first ``n`` of all when none does."""
-        inner: list[np.ndarray] = []
-        for i in range(0, len(voxels) if len(self.codes) else 0, chunk):
-            inner.append(voxels[i:i + chunk][self.inside(voxels[i:i + chunk], keys[i:i + chunk])])
-            if sum(map(len, inner)) >= n:
-                break
-        picked = np.concatenate(inner) if inner else voxels[:0]
-        return picked[:n] if len(picked) else voxels[:n]
+def first_inside(voxels: np.ndarray, inside: np.ndarray, n: int) -> np.ndarray:
+    """The first ``n`` of ``voxels`` (in order) that are ``inside``; the first ``n`` of all when none is."""
+    picked = voxels[inside][:n]
+    return picked if len(picked) else voxels[:n]
 
 
 def _surfaces(look: np.ndarray, near: np.ndarray, size: int, drags: int) -> list[tuple[np.ndarray, int]]:

@@ -49,10 +49,10 @@ STEPS = NEIGHBOURS[13:]
 
 
 class VoxelIndex:
-    """26-neighbour look-ups among surface voxels (n, 3) (their grid ``rows``): compiled through the map's block
-    table (``fusion.kernels.voxel_neighbours``, the room's 1.6 M: all seams in 0.05 s); a sort of the voxels'
-    codes where the map is not on the CPU or its block table too large (the reference, 0.15 s to sort and 0.4 s
-    for the seams on the room)."""
+    """Neighbour look-ups among surface voxels (n, 3) (their grid ``rows``), the 26 or any other offsets:
+    compiled through the map's block table (``fusion.kernels.voxel_neighbours``; the room's 1.6 M: the index
+    0.02 s, all seams 0.24 s); by a sort of the voxels' codes where the map is not on the CPU or its block table
+    is too large (the reference: 0.15 s to sort, 2.2-3.0 s for the seams on the room)."""
 
     def __init__(self, smap: "SemanticMap", vox: np.ndarray, rows: np.ndarray, compiled: bool = True) -> None:
         from fusion.query import compiles
@@ -97,6 +97,14 @@ class VoxelIndex:
     def neighbours(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(i, j): the pairs of voxels ``a[i]`` and ``j`` (indices) that are 26-neighbours, by ``a`` then offset."""
         return self._pairs(a, NEIGHBOURS, None)
+
+    def beside_other(self, label: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """(n,) whether each voxel has a voxel of another ``label`` (n,) at one of ``offsets`` (m, 3) from it."""
+        label = np.ascontiguousarray(label, dtype=np.int64)
+        i, _ = self._pairs(np.arange(len(label)), np.ascontiguousarray(offsets, dtype=np.int64), label)
+        out = np.zeros(len(label), dtype=bool)
+        out[i] = True
+        return out
 
     def seam_lengths(self, segment: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(a, b, n): the pairs of segments a < b (as ``segment`` (n,) gives them per voxel) whose voxels are

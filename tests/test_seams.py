@@ -82,7 +82,7 @@ def test_two_halves_seen_as_two_classes_stay_apart():
     assert not roots(m, seq, block, 0.04, 0.08) & roots(m, seq, block, 0.13, 10.0)
 
 
-@pytest.mark.parametrize("what", ["neighbours", "seams"])
+@pytest.mark.parametrize("what", ["neighbours", "seams", "a ball"])
 def test_the_compiled_voxel_index_matches_the_sorted_reference(what):
     m, _, _ = spilled_map("traffic cone", 0.35, 10.0, "carpet", "floor")
     rows, vox, seg, _, _ = _surface_voxels(m)
@@ -93,6 +93,11 @@ def test_the_compiled_voxel_index_matches_the_sorted_reference(what):
         got, want = compiled.neighbours(a), reference.neighbours(a)
         assert len(got[0]) > 5 * len(a)
         assert set(zip(*(x.tolist() for x in got))) == set(zip(*(x.tolist() for x in want)))
+    elif what == "a ball":  # the robot's contacts: no other segment within 2 voxels
+        span = np.arange(-2, 3)
+        ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
+        got, want = compiled.beside_other(seg, ball), reference.beside_other(seg, ball)
+        assert 0 < got.sum() < len(got) and np.array_equal(got, want)
     else:
         got, want = compiled.seam_lengths(seg), reference.seam_lengths(seg)
         assert len(got[0]) >= 2

@@ -494,20 +494,19 @@ def test_contacts_are_drawn_inside_their_surface_away_from_its_neighbours():
     """Two surfaces side by side on a plane (x < 0 and x >= 0): at a reach of 2 voxels the voxels within 2 of
     the border are not inside; the robot's contacts come from the rest, in the order given, or from all when
     no voxel is inside."""
-    from fusion.robot import _Interior
+    from fusion.robot import first_inside, inside_surfaces
+    from fusion.seams import VoxelIndex
 
     xs, ys = np.meshgrid(np.arange(-6, 6), np.arange(0, 5), indexing="ij")
     voxels = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size, dtype=np.int64)], axis=1)
     keys = np.where(voxels[:, 0] < 0, 1, 2)
-    inner = _Interior(voxels, keys, 2)
-    inside = inner.inside(voxels, keys)
+    inside = inside_surfaces(VoxelIndex(None, voxels, np.arange(len(voxels)), compiled=False), keys, 2)
     np.testing.assert_array_equal(inside, np.abs(voxels[:, 0] + 0.5) > 2)
     order = np.random.default_rng(0).permutation(len(voxels))
-    picked = inner.first(voxels[order], keys[order], 5, chunk=7)
-    expect = voxels[order][inside[order]][:5]
-    np.testing.assert_array_equal(picked, expect)
+    picked = first_inside(voxels[order], inside[order], 5)
+    np.testing.assert_array_equal(picked, voxels[order][inside[order]][:5])
     border = np.abs(voxels[:, 0] + 0.5) < 1
-    np.testing.assert_array_equal(inner.first(voxels[border], np.full(border.sum(), 3), 4), voxels[border][:4])
+    np.testing.assert_array_equal(first_inside(voxels[border], inside[border], 4), voxels[border][:4])
 
 
 def test_the_robots_drags_do_not_depend_on_the_order_open3d_keeps_the_voxels_in(tmp_path, monkeypatch):
