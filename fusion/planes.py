@@ -163,12 +163,8 @@ def settle_segments(smap: "SemanticMap") -> dict[str, int]:
             mean += smap.read_beta(like[i:i + CHUNK])[0].sum(axis=0, dtype=np.float64)
         rows = flat[todo[new[todo] == t]]
         smap.write_beta(rows, np.repeat((mean / len(like)).astype(np.float32)[None], len(rows), axis=0))
-    fitted = {s: (centre, normal) for s, centre, normal, *_ in planes}
-
-    def height(p: int, i: np.ndarray) -> np.ndarray | None:
-        return _heights(i, *fitted[p], xyz, sdf) if p in fitted else None
-
-    merged = merge_along_seams(smap, index, new, ids, main, height)
+    heights = {s: (lambda i, c=centre, n=normal: _heights(i, c, n, xyz, sdf)) for s, centre, normal, *_ in planes}
+    merged = merge_along_seams(smap, index, new, ids, main, heights)
     return {"joined": int(joined.sum()), "relooked": int(len(todo)), "made": len(loose), "merged": merged}
 
 

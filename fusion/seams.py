@@ -121,11 +121,11 @@ class VoxelIndex:
 
 
 def merge_along_seams(smap: "SemanticMap", index: VoxelIndex, segment: np.ndarray, ids: np.ndarray,
-                      main: np.ndarray, height: Callable[[int, np.ndarray], np.ndarray | None]) -> int:
+                      main: np.ndarray, heights: dict[int, Callable[[np.ndarray], np.ndarray]]) -> int:
     """Merge the segments that meet along a seam (see the module docstring), in the map's segment table;
     returns the merges made. ``segment`` (m,): each of ``index``'s voxels' segment as an index into ``ids`` (the
-    segments' ids); ``main``: each segment's main look; ``height(p, i)``: the heights (voxels) of voxels ``i``
-    above the plane of segment ``p``, None when ``p`` is not planar."""
+    segments' ids); ``main``: each segment's main look; ``heights[p](i)``: the heights (voxels) of voxels ``i``
+    above the plane of the planar segment ``p``."""
     a, b, count = index.seam_lengths(segment)
     if not len(a):
         return 0
@@ -133,12 +133,8 @@ def merge_along_seams(smap: "SemanticMap", index: VoxelIndex, segment: np.ndarra
     long = (main[a] == main[b]) & (count >= SEAM * np.sqrt(np.minimum(size[a], size[b])))
     merged = 0
     for x, y in zip(a[long].tolist(), b[long].tolist()):
-        if _lies_on(height(x, np.flatnonzero(segment == y))) and _lies_on(height(y, np.flatnonzero(segment == x))):
+        if all(np.median(np.abs(heights[p](np.flatnonzero(segment == q)))) <= COPLANAR
+               for p, q in ((x, y), (y, x)) if p in heights):
             smap.segments.merge(int(ids[x]), int(ids[y]))
             merged += 1
     return merged
-
-
-def _lies_on(height: np.ndarray | None) -> bool:
-    """Whether voxels whose ``height`` above a planar segment's plane is given lie on it (True: no plane)."""
-    return height is None or bool(np.median(np.abs(height)) <= COPLANAR)
