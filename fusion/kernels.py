@@ -755,6 +755,38 @@ def connected_parts(n, a, b):  # pragma: no cover - compiled
     return out
 
 
+@njit(cache=True, nogil=True)
+def mixed_blocks(rows, label, r3, coords, table, low, dims):  # pragma: no cover - compiled
+    """(blocks,) for ``fusion.seams.VoxelIndex``: whether a voxel of each grid block (buffer index) can have a
+    26-neighbour of another ``label`` among the voxels (their grid ``rows``): the block holds two labels, or a
+    block beside it (``coords`` of each buffer index, found through ``table`` as ``voxel_neighbours`` does)
+    holds another. The seams of voxels in other blocks are empty, so they need no look-up."""
+    n = coords.shape[0]
+    lo = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
+    hi = np.full(n, np.iinfo(np.int64).min, dtype=np.int64)
+    for v in range(rows.shape[0]):
+        b = rows[v] // r3
+        lo[b] = min(lo[b], label[v])
+        hi[b] = max(hi[b], label[v])
+    out = np.zeros(n, dtype=np.bool_)
+    for b in range(n):
+        if lo[b] > hi[b]:  # no voxel in it
+            continue
+        if lo[b] != hi[b]:
+            out[b] = True
+            continue
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    bx, by, bz = coords[b, 0] + dx - low[0], coords[b, 1] + dy - low[1], coords[b, 2] + dz - low[2]
+                    if bx < 0 or by < 0 or bz < 0 or bx >= dims[0] or by >= dims[1] or bz >= dims[2]:
+                        continue
+                    c = table[(bx * dims[1] + by) * dims[2] + bz]
+                    if c >= 0 and c < n and lo[c] <= hi[c] and (lo[c] != lo[b] or hi[c] != lo[b]):
+                        out[b] = True
+    return out
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _carry(n, res):  # pragma: no cover - compiled
     """(block step, coordinate within the block) of a voxel's local coordinate ``n`` one step out of [0, res)."""

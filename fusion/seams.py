@@ -23,7 +23,8 @@ On the development maps (``random:1200-1219``, the pairs from seed 16000; never 
 that met along a seam of at least ``SEAM`` were pieces of one object but for pairs of which one was planar and
 the other stood a voxel or more off its plane; merging them: ice seen as flooring 19 -> 20 of 24 (a board in two
 pieces, 6 drags -> 3), wood 20 of 23, the maps within the drags' noise (kept 282 -> 284 of 288, corrected 22 of
-66, spill 0.58 -> 0.51%). On the room's 1.6 M surface voxels the seams take 0.24 s.
+66, spill 0.58 -> 0.51%). On the room's 1.6 M surface voxels the seams take 0.12 s (0.24 s before only the
+blocks where two segments meet were read).
 """
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ STEPS = NEIGHBOURS[13:]
 class VoxelIndex:
     """Neighbour look-ups among surface voxels (n, 3) (their grid ``rows``), the 26 or any other offsets:
     compiled through the map's block table (``fusion.kernels.voxel_neighbours``; the room's 1.6 M: the index
-    0.02 s, all seams 0.24 s); by a sort of the voxels' codes where the map is not on the CPU or its block table
+    0.02 s, all seams 0.12 s); by a sort of the voxels' codes where the map is not on the CPU or its block table
     is too large (the reference: 0.15 s to sort, 2.2-3.0 s for the seams on the room)."""
 
     def __init__(self, smap: "SemanticMap", vox: np.ndarray, rows: np.ndarray, compiled: bool = True) -> None:
@@ -65,6 +66,9 @@ class VoxelIndex:
             self.slot = np.full(int(rows.max()) + 1, -1, dtype=np.int32)
             self.slot[rows] = np.arange(len(rows), dtype=np.int32)
             self.res = smap.settings.block_resolution
+            keys, buf = smap.active_blocks()
+            self.coords = np.zeros((int(buf.max()) + 1, 3), dtype=np.int64)
+            self.coords[buf] = keys
             return
         self.table = None
         self.lo = self.vox.min(axis=0) - 1 if len(vox) else np.zeros(3, dtype=np.int64)
@@ -112,7 +116,15 @@ class VoxelIndex:
         segment = np.ascontiguousarray(segment, dtype=np.int64)
         if not len(segment):
             return segment[:0], segment[:0], segment[:0]
-        i, j = self._pairs(np.arange(len(segment)), STEPS, segment)
+        a = np.arange(len(segment))
+        if self.table is not None:  # only the voxels of blocks where two segments meet (the room's: 46%)
+            from fusion import kernels
+
+            r3 = self.res ** 3
+            mixed = kernels.mixed_blocks(self.rows, segment, r3, self.coords, self.table, self.low, self.dims)
+            a = a[mixed[self.rows // r3]]
+        i, j = self._pairs(a, STEPS, segment)
+        i = a[i]
         x, y = segment[i], segment[j]
         n = int(segment.max()) + 1
         key, count = np.unique(np.minimum(x, y) * n + np.maximum(x, y), return_counts=True)
