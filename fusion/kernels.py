@@ -789,12 +789,11 @@ def mixed_blocks(rows, label, r3, coords, table, low, dims):  # pragma: no cover
 
 @njit(cache=True, nogil=True, inline="always")
 def _carry(n, res):  # pragma: no cover - compiled
-    """(block step, coordinate within the block) of a voxel's local coordinate ``n`` one step out of [0, res)."""
-    if n < 0:
-        return -1, n + res
-    if n >= res:
-        return 1, n - res
-    return 0, n
+    """(blocks stepped, coordinate within the block) of a voxel's local coordinate ``n`` moved by an offset."""
+    if 0 <= n < res:
+        return 0, n
+    step = n // res  # floors, as Python's does
+    return step, n - step * res
 
 
 @njit(cache=True, nogil=True)

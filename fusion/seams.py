@@ -89,9 +89,10 @@ class VoxelIndex:
             return kernels.voxel_neighbours(self.vox, self.rows, np.ascontiguousarray(a, dtype=np.int64), offsets,
                                             self.table, self.low, self.dims, self.res, self.slot,
                                             none if label is None else label, label is not None)
-        q = self._code(self.vox[a][:, None, :] + offsets[None])
+        v = self.vox[a][:, None, :] + offsets[None]
+        q = self._code(v)
         at = np.minimum(np.searchsorted(self.code, q), len(self.code) - 1)
-        hit = self.code[at] == q
+        hit = (self.code[at] == q) & np.all((v >= self.lo) & (v < self.lo + self.span), axis=2)  # no wrapping
         i, j = np.repeat(np.arange(len(a)), len(offsets))[hit.ravel()], self.order[at[hit]]
         if label is not None:
             keep = label[a[i]] != label[j]

@@ -82,7 +82,7 @@ def test_two_halves_seen_as_two_classes_stay_apart():
     assert not roots(m, seq, block, 0.04, 0.08) & roots(m, seq, block, 0.13, 10.0)
 
 
-@pytest.mark.parametrize("what", ["neighbours", "seams", "a ball"])
+@pytest.mark.parametrize("what", ["neighbours", "seams", "a ball", "a ball wider than a block"])
 def test_the_compiled_voxel_index_matches_the_sorted_reference(what):
     m, _, _ = spilled_map("traffic cone", 0.35, 10.0, "carpet", "floor")
     rows, vox, seg, _, _ = _surface_voxels(m)
@@ -93,8 +93,8 @@ def test_the_compiled_voxel_index_matches_the_sorted_reference(what):
         got, want = compiled.neighbours(a), reference.neighbours(a)
         assert len(got[0]) > 5 * len(a)
         assert set(zip(*(x.tolist() for x in got))) == set(zip(*(x.tolist() for x in want)))
-    elif what == "a ball":  # the robot's contacts: no other segment within 2 voxels
-        span = np.arange(-2, 3)
+    elif what.startswith("a ball"):  # the robot's contacts: no other segment within 2 (or 9) voxels
+        span = np.arange(-9, 10, 3) if what.endswith("block") else np.arange(-2, 3)
         ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
         got, want = compiled.beside_other(seg, ball), reference.beside_other(seg, ball)
         assert 0 < got.sum() < len(got) and np.array_equal(got, want)
@@ -103,3 +103,19 @@ def test_the_compiled_voxel_index_matches_the_sorted_reference(what):
         assert len(got[0]) >= 2
         for g, w in zip(got, want):
             assert np.array_equal(g, w)
+
+
+def test_the_sorted_reference_finds_exactly_the_neighbours_a_wide_ball_reaches():
+    """The reference packs voxels into one code over their box: an offset of 3 (a 2 cm contact at 0.7 cm voxels)
+    from a voxel near the box's face must reach nothing, not wrap onto a voxel of the next row (checked against
+    every pair by distance, on random sets of voxels)."""
+    span = np.arange(-3, 4)
+    ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
+    ball = ball[(ball ** 2).sum(axis=1) <= 9]
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        vox = np.unique(rng.integers(0, 9, (40, 3)), axis=0)
+        label = rng.integers(0, 3, len(vox))
+        got = VoxelIndex(None, vox, np.arange(len(vox)), compiled=False).beside_other(label, ball)
+        d = ((vox[:, None, :] - vox[None]) ** 2).sum(axis=2)
+        np.testing.assert_array_equal(got, ((d <= 9) & (label[:, None] != label[None])).any(axis=1))
